@@ -1,0 +1,1 @@
+"""Phantom fingers with known ground truth: shape, ridge pattern, simulated sensors."""

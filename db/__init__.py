@@ -1,0 +1,1 @@
+"""fpstation's db package (see DESIGN.md, "Layout")."""

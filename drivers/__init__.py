@@ -1,0 +1,1 @@
+"""fpstation's drivers package (see DESIGN.md, "Layout")."""

@@ -1,0 +1,1 @@
+"""The fpstation application: capture protocol, pipeline runner, Textual TUI and CLI."""

@@ -1,0 +1,1 @@
+"""Sub-commands of ``fpstation``: each module registers one (see :mod:`station.cli`)."""

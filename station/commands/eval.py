@@ -1,0 +1,67 @@
+"""``fpstation eval STAGE``: run a pipeline stage on phantoms (or real data) and print its figures."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+import sys
+import time
+
+import station.evaluation
+
+
+def _stages() -> dict:
+    stages = {}
+    for info in pkgutil.iter_modules(station.evaluation.__path__):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"station.evaluation.{info.name}")
+        stages[module.NAME] = module
+    return dict(sorted(stages.items()))
+
+
+def register(sub) -> None:
+    parser = sub.add_parser("eval", help="measure a pipeline stage and print its figures",
+                            description=__doc__)
+    stage_sub = parser.add_subparsers(dest="stage", metavar="STAGE", required=True)
+    for name, module in _stages().items():
+        p = stage_sub.add_parser(name, help=module.HELP, description=module.HELP)
+        p.add_argument("--seed", type=int, default=1, help="first phantom seed (default 1)")
+        p.add_argument("--n", type=int, default=1, help="number of phantoms: seeds S, S+1, ... (default 1)")
+        p.add_argument("--kind", default=None,
+                       help="finger kind (thumb, index, middle, ring, little); default: cycle through kinds")
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        if hasattr(module, "add_arguments"):
+            module.add_arguments(p)
+        p.set_defaults(func=_run, stage_module=module)
+
+
+def _progress(quiet: bool):
+    def report(msg: str) -> None:
+        print(f"[eval] {msg}", file=sys.stderr, flush=True)
+    return report
+
+
+def _format_value(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list) and len(value) > 12:
+        return "[" + ", ".join(_format_value(v) for v in value[:12]) + f", ... ({len(value)} values)]"
+    if isinstance(value, list):
+        return "[" + ", ".join(_format_value(v) for v in value) + "]"
+    return str(value)
+
+
+def _run(args: argparse.Namespace) -> int:
+    start = time.perf_counter()
+    figures = args.stage_module.run(args, _progress(args.json))
+    figures.setdefault("seconds", time.perf_counter() - start)
+    if args.json:
+        json.dump(figures, sys.stdout, default=float)
+        sys.stdout.write("\n")
+    else:
+        width = max(len(k) for k in figures)
+        for key, value in figures.items():
+            print(f"{key:<{width}}  {_format_value(value)}")
+    return 0
