@@ -1,0 +1,1 @@
+"""Measurements of generated or captured data (ridge period, relief, sampling) for evaluations."""
