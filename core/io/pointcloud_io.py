@@ -595,9 +595,9 @@ def _ascii_cast(col: np.ndarray, p: _Prop, name: str) -> np.ndarray:
     finite = np.isfinite(col)
     bad = ~finite | (col != np.round(col)) | (col < info.min) | (col > info.max)
     if bad.any():
-        v = col[np.flatnonzero(bad)[0]]
+        v = float(col[np.flatnonzero(bad)[0]])
         raise PointCloudFormatError(
-            f"{name}: property {p.name!r} is declared {_PLY_NAMES[p.dtype]} but holds {v!r} "
+            f"{name}: property {p.name!r} is declared {_PLY_NAMES[p.dtype]} but holds {v:g} "
             f"({int(bad.sum())} such values)")
     return col.astype(dt)
 
@@ -663,7 +663,8 @@ def _parse_stl(data: bytes, name: str):
         (count,) = struct.unpack_from("<I", data, 80)
         if 84 + 50 * count == len(data):
             return _stl_binary(data, count, name)
-    if data.lstrip()[:5].lower() == b"solid":
+    # Some binary STL headers also start with "solid": ascii needs facet/endsolid text early on.
+    if data.lstrip()[:5].lower() == b"solid" and re.search(rb"(?i)\b(facet|endsolid)\b", data[:4096]):
         return _stl_ascii(data, name)
     if len(data) < 84:
         raise PointCloudFormatError(
@@ -696,7 +697,7 @@ def _stl_ascii(data: bytes, name: str):
     verts = re.findall(rb"\bvertex" + _FLOAT3, body)
     n_vertex_words = len(re.findall(rb"\bvertex\b", body))
     norms = re.findall(rb"\bfacet[ \t]+normal" + _FLOAT3, body)
-    n_facet_words = len(re.findall(rb"\bfacet\b", body)) - len(re.findall(rb"\bendfacet\b", body))
+    n_facet_words = len(re.findall(rb"\bfacet\b", body))
     if n_vertex_words == 0:
         raise PointCloudFormatError(f"{name}: the file contains no points (ascii STL with no vertex)")
     if len(verts) != n_vertex_words:
