@@ -1,0 +1,583 @@
+"""SFinGe-style 2D ridge pattern of a phantom finger, in the skin plane (u across, w along, mm).
+
+Orientation field with singular points, smooth period map, ridges grown by iterated Gabor filtering of seeds, true minutiae.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from functools import cached_property
+
+import cv2
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from core.errors import InputError
+from core.minutia import MinutiaType
+from core.phantom.orientation import orientation_field, smooth_random_field
+
+__all__ = [
+    "PatternClass",
+    "CLASS_FREQUENCIES",
+    "RidgeMinutiae",
+    "RidgePattern",
+    "generate_ridge_pattern",
+    "extract_minutiae",
+]
+
+
+class PatternClass(str, Enum):
+    """Henry classes of a ridge pattern; values are used in files."""
+
+    ARCH = "arch"
+    TENTED_ARCH = "tented-arch"
+    LEFT_LOOP = "left-loop"
+    RIGHT_LOOP = "right-loop"
+    WHORL = "whorl"
+
+
+#: Natural frequencies of the classes (as used by SFinGe, from NIST statistics).
+CLASS_FREQUENCIES: dict[PatternClass, float] = {
+    PatternClass.ARCH: 0.037,
+    PatternClass.TENTED_ARCH: 0.029,
+    PatternClass.LEFT_LOOP: 0.338,
+    PatternClass.RIGHT_LOOP: 0.317,
+    PatternClass.WHORL: 0.279,
+}
+
+_N_ORI_BINS = 16          # orientation bins of the Gabor bank (interpolated between neighbours)
+_N_ITER = 14              # Gabor growth iterations
+_GROWTH_GAIN = 3.0        # amplification before clipping at each iteration
+_SIGMA_PERIODS = 0.50     # Gabor envelope sigma in ridge periods
+_MARGIN_MM = 1.5          # growth domain extends this far beyond the output domain
+_BORDER_MM = 0.6          # true minutiae closer than this to the domain border are dropped
+_EXTRACT_PIXEL_MM = 0.05  # minutiae are extracted on a grid at least this fine
+_SEEDS_PER_MM2 = 3.0      # seed density at minutia_density = 1
+_FINAL = "clip"
+_BLUR = 0.15
+_NORM_SIG = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class RidgeMinutiae:
+    """True minutiae of a ridge pattern; arrays of length M.
+
+    Attributes
+    ----------
+    u_mm, w_mm : (M,) float64 position in the skin plane, mm. The position is the ridge skeleton's
+        end point (ending) or branch point (bifurcation), ISO/IEC 19794-2:2011 6.4.4/6.4.5.
+    direction : (M,) float64 radians in [0, 2 pi), core.minutia convention in the (col=u, row=w)
+        image: counter-clockwise from +u as displayed, unit vector (cos d, -sin d) in (u, w).
+        Ending: along its ridge, pointing from the tip into the ridge body (the bisector of the
+        valley fork, ISO/IEC 19794-2:2011 6.5.2). Bifurcation: along the valley between the two
+        branches, pointing away from the stem (bisector of the branches, 6.5.3).
+    type : (M,) int64 MinutiaType codes (1 ending, 2 bifurcation).
+    """
+
+    u_mm: np.ndarray
+    w_mm: np.ndarray
+    direction: np.ndarray
+    type: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.u_mm.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class RidgePattern:
+    """A ridge pattern on a regular grid of the skin plane.
+
+    Attributes
+    ----------
+    ridges : (H, W) float32 in [0, 1], smooth (about sinusoidal) ridge profile, 1 = ridge crest,
+        0 = valley bottom. Column j is at u = origin_mm[0] + j * pixel_mm, row i at
+        w = origin_mm[1] + i * pixel_mm (tip at the top).
+    pixel_mm : grid pitch in mm.
+    origin_mm : (u, w) of the centre of pixel [0, 0], mm.
+    orientation : (H, W) float32 ridge orientation in [0, pi), radians counter-clockwise from +u
+        as displayed (w down).
+    period_mm : (H, W) float32 local ridge period, mm.
+    pattern_class : the pattern's class.
+    singular_points : tuple of (kind, u_mm, w_mm), kind "core" or "delta" (may lie outside the grid).
+    minutiae : the true minutiae.
+    """
+
+    ridges: np.ndarray
+    pixel_mm: float
+    origin_mm: tuple[float, float]
+    orientation: np.ndarray
+    period_mm: np.ndarray
+    pattern_class: PatternClass
+    singular_points: tuple
+    minutiae: RidgeMinutiae
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the grid."""
+        return self.ridges.shape  # type: ignore[return-value]
+
+    @property
+    def u_range_mm(self) -> tuple[float, float]:
+        """(first, last) pixel-centre u, mm."""
+        return (self.origin_mm[0], self.origin_mm[0] + (self.ridges.shape[1] - 1) * self.pixel_mm)
+
+    @property
+    def w_range_mm(self) -> tuple[float, float]:
+        """(first, last) pixel-centre w, mm."""
+        return (self.origin_mm[1], self.origin_mm[1] + (self.ridges.shape[0] - 1) * self.pixel_mm)
+
+    def _coords(self, u_mm, w_mm):
+        u = np.asarray(u_mm, dtype=float)
+        w = np.asarray(w_mm, dtype=float)
+        try:
+            u, w = np.broadcast_arrays(u, w)
+        except ValueError as exc:
+            raise InputError(f"u_mm and w_mm must broadcast together; got {u.shape} and {w.shape}") from exc
+        col = (u - self.origin_mm[0]) / self.pixel_mm
+        row = (w - self.origin_mm[1]) / self.pixel_mm
+        h, wd = self.ridges.shape
+        inside = (col >= 0) & (col <= wd - 1) & (row >= 0) & (row <= h - 1)  # NaN -> outside
+        return col, row, inside
+
+    @staticmethod
+    def _bilinear(arr: np.ndarray, col: np.ndarray, row: np.ndarray, inside: np.ndarray, outside: float):
+        c = np.where(inside, col, 0.0).ravel()
+        r = np.where(inside, row, 0.0).ravel()
+        vals = ndimage.map_coordinates(arr, [r, c], order=1, mode="nearest").reshape(col.shape)
+        return np.where(inside, vals, outside)
+
+    def sample(self, u_mm, w_mm) -> np.ndarray:
+        """Bilinear ridge profile at skin-plane points.
+
+        Parameters
+        ----------
+        u_mm, w_mm : arrays of any (broadcastable) shape, mm.
+
+        Returns
+        -------
+        values : float64 array of the broadcast shape, in [0, 1]; 0.5 (mid-level) outside the grid.
+        """
+        col, row, inside = self._coords(u_mm, w_mm)
+        return self._bilinear(self.ridges, col, row, inside, 0.5)
+
+    @cached_property
+    def _gradients(self) -> tuple[np.ndarray, np.ndarray]:
+        gw, gu = np.gradient(self.ridges.astype(np.float64), self.pixel_mm)
+        return gu.astype(np.float32), gw.astype(np.float32)
+
+    def sample_gradient(self, u_mm, w_mm) -> tuple[np.ndarray, np.ndarray]:
+        """Gradient of the ridge profile (central differences, sampled bilinearly).
+
+        Parameters
+        ----------
+        u_mm, w_mm : arrays of any (broadcastable) shape, mm.
+
+        Returns
+        -------
+        d_du, d_dw : float64 arrays of the broadcast shape, per mm; 0 outside the grid.
+        """
+        col, row, inside = self._coords(u_mm, w_mm)
+        gu, gw = self._gradients
+        return (self._bilinear(gu, col, row, inside, 0.0), self._bilinear(gw, col, row, inside, 0.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# class, singular points, orientation and period maps
+
+
+@dataclass(frozen=True)
+class _Layout:
+    pattern_class: PatternClass
+    centre: tuple[float, float]
+    cores: tuple
+    deltas: tuple
+    arch_height: float
+    tip_curvature: float
+    perturbation_rad: float
+    period_noise_amp: float
+
+
+def _choose_layout(rng: np.random.Generator, pattern_class: PatternClass | None,
+                   core_mm: tuple[float, float] | None, u_range, w_range) -> _Layout:
+    classes = list(CLASS_FREQUENCIES)
+    p = np.array([CLASS_FREQUENCIES[c] for c in classes])
+    draw = rng.random()
+    if pattern_class is None:
+        pattern_class = classes[int(np.searchsorted(np.cumsum(p) / p.sum(), draw))]
+    pattern_class = PatternClass(pattern_class)
+    jitter = rng.normal(0.0, 0.5, 2)
+    if core_mm is None:
+        uc = 0.5 * (u_range[0] + u_range[1]) + jitter[0]
+        wc = w_range[0] + 0.4 * (w_range[1] - w_range[0]) + jitter[1]
+    else:
+        uc, wc = float(core_mm[0]), float(core_mm[1])
+    r = rng.uniform(0.0, 1.0, 6)
+    cores: tuple = ()
+    deltas: tuple = ()
+    arch_height = 0.15 + 0.25 * r[0]
+    if pattern_class == PatternClass.ARCH:
+        arch_height = 0.9 + 0.8 * r[0]
+    elif pattern_class == PatternClass.TENTED_ARCH:
+        cores = ((uc, wc),)
+        deltas = ((uc + 0.6 * (r[1] - 0.5), wc + 2.5 + 1.5 * r[2]),)
+    elif pattern_class in (PatternClass.LEFT_LOOP, PatternClass.RIGHT_LOOP):
+        # the loop opens away from its delta: a left loop (ridges enter and leave on the left of
+        # the image) has its delta on the right (+u)
+        side = 1.0 if pattern_class == PatternClass.LEFT_LOOP else -1.0
+        cores = ((uc, wc),)
+        deltas = ((uc + side * (4.5 + 3.0 * r[1]), wc + 5.0 + 3.0 * r[2]),)
+    else:  # whorl: two cores close together, a delta on each side below
+        a = np.pi * (0.25 + 0.5 * r[3])
+        s = 0.5 + 0.7 * r[4]
+        cores = ((uc + s * np.cos(a), wc - s * np.sin(a)), (uc - s * np.cos(a), wc + s * np.sin(a)))
+        deltas = ((uc - 5.0 - 2.5 * r[1], wc + 5.0 + 2.5 * r[2]),
+                  (uc + 5.0 + 2.5 * r[5], wc + 5.0 + 2.5 * r[2] + 1.5 * (r[1] - 0.5)))
+    tip_curvature = 0.35 + 0.4 * rng.random()
+    perturbation_rad = 0.10 + 0.08 * rng.random()
+    return _Layout(pattern_class, (uc, wc), cores, deltas, arch_height, tip_curvature,
+                   perturbation_rad, 0.12)
+
+
+def _orientation_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int) -> np.ndarray:
+    pert = smooth_random_field(np.random.default_rng(fields_seed), u, w)
+    return orientation_field(u, w, cores=layout.cores, deltas=layout.deltas, centre_mm=layout.centre,
+                             arch_height=layout.arch_height, tip_curvature=layout.tip_curvature,
+                             perturbation=pert, perturbation_rad=layout.perturbation_rad)
+
+
+def _period_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int, period_range_mm,
+               half_width_mm: float) -> np.ndarray:
+    """Local ridge period (mm): larger toward the base and at the sides, plus smooth noise."""
+    pmin, pmax = period_range_mm
+    uc, wc = layout.centre
+    noise = smooth_random_field(np.random.default_rng(fields_seed + 1), u, w, n_waves=6,
+                                wavelength_mm=(8.0, 25.0))
+    t = (0.38 + 0.18 * np.tanh((w - wc) / 8.0)
+         + 0.28 * np.minimum(((u - uc) / half_width_mm) ** 2, 1.0)
+         + layout.period_noise_amp * noise)
+    t = 0.05 + 0.9 * np.clip(t, 0.0, 1.0)
+    return pmin + (pmax - pmin) * t
+
+
+# ----------------------------------------------------------------------------------------------
+# ridge growth
+
+
+def _gabor_bank(periods_px: tuple[float, float]) -> list[list[tuple[np.ndarray, ...]]]:
+    """Separable complex Gabor kernels: bank[j][k] = (ax_re, ay_re, ax_im, ay_im), unit gain.
+
+    Isotropic envelope, carrier perpendicular to the ridge orientation k * pi / N: the kernel
+    ``g(x) g(y) cos(a x + b y)`` equals ``Re(gx e^{iax}) Re(gy e^{iby}) - Im(..) Im(..)``.
+    """
+    bank = []
+    for p in periods_px:
+        sigma = _SIGMA_PERIODS * p
+        half = int(np.ceil(2.5 * sigma))
+        x = np.arange(-half, half + 1, dtype=np.float64)
+        g = np.exp(-0.5 * (x / sigma) ** 2)
+        row = []
+        for k in range(_N_ORI_BINS):
+            th = k * np.pi / _N_ORI_BINS
+            # ridge direction (cos th, -sin th) in (col, row); normal (sin th, cos th)
+            a = 2.0 * np.pi * np.sin(th) / p
+            b = 2.0 * np.pi * np.cos(th) / p
+            axr, axi = g * np.cos(a * x), g * np.sin(a * x)
+            ayr, ayi = g * np.cos(b * x), g * np.sin(b * x)
+            kern = np.outer(ayr, axr) - np.outer(ayi, axi)
+            carrier = np.cos(a * x[None, :] + b * x[:, None])
+            # unit response to a matched unit sinusoid (the DC leak of this envelope is < 1 %)
+            scale = 1.0 / np.sqrt(float(np.sum(kern * carrier)))
+            row.append(tuple((v * scale).astype(np.float32) for v in (axr, ayr, axi, ayi)))
+        bank.append(row)
+    return bank
+
+
+def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
+          periods_px: tuple[float, float], n_iter: int) -> np.ndarray:
+    """Iterated oriented Gabor filtering (SFinGe). Returns the last linear (unclipped) response.
+
+    Parameters
+    ----------
+    seed_img : (H, W) float32 initial image.
+    theta : (H, W) ridge orientation in [0, pi).
+    t_period : (H, W) in [0, 1], blend between the two period bins.
+    periods_px : (short, long) periods of the two bins, pixels.
+    n_iter : number of filter-and-clip iterations.
+    """
+    bank = _gabor_bank(periods_px)
+    pos = theta * (_N_ORI_BINS / np.pi)
+    k0 = np.floor(pos).astype(np.int64) % _N_ORI_BINS
+    f = (pos - np.floor(pos)).astype(np.float32)
+    k1 = (k0 + 1) % _N_ORI_BINS
+    tp = t_period.astype(np.float32)
+    weights = []
+    for k in range(_N_ORI_BINS):  # per-bin weight maps, sparse: keep index lists
+        wk = np.where(k0 == k, 1.0 - f, 0.0) + np.where(k1 == k, f, 0.0)
+        idx = np.flatnonzero(wk > 0)
+        weights.append((idx, wk.ravel()[idx].astype(np.float32), tp.ravel()[idx]))
+    img = seed_img.astype(np.float32)
+    out = np.empty(img.size, np.float32)
+    for it in range(n_iter + 1):
+        out[:] = 0.0
+        for k in range(_N_ORI_BINS):
+            idx, wk, tk = weights[k]
+            if idx.size == 0:
+                continue
+            resp = []
+            for j in range(2):
+                axr, ayr, axi, ayi = bank[j][k]
+                r = (cv2.sepFilter2D(img, cv2.CV_32F, axr, ayr, borderType=cv2.BORDER_REFLECT)
+                     - cv2.sepFilter2D(img, cv2.CV_32F, axi, ayi, borderType=cv2.BORDER_REFLECT))
+                resp.append(r.ravel()[idx])
+            out[idx] += wk * (resp[0] + tk * (resp[1] - resp[0]))
+        if it < n_iter:
+            img = np.clip(_GROWTH_GAIN * out, -1.0, 1.0).reshape(img.shape)
+    if _FINAL == "clip":
+        return img
+    return out.reshape(img.shape)
+
+
+def _normalise_amplitude(resp: np.ndarray, period_px: float) -> np.ndarray:
+    """Divide a band-limited ridge response by its local RMS amplitude (about unit sinusoid)."""
+    sig = max(1.0, period_px)
+    ms = cv2.GaussianBlur(resp * resp, (0, 0), sig, borderType=cv2.BORDER_REFLECT)
+    return resp / np.sqrt(2.0 * ms + 1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# minutiae
+
+
+def _crossing_number(skel: np.ndarray) -> np.ndarray:
+    """(H, W) int crossing number of a 0/1 skeleton (0 off the skeleton)."""
+    s = np.pad(skel.astype(np.int8), 1)
+    h, w = skel.shape
+    # neighbours in circular order
+    offs = [(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)]
+    nb = [s[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] for dr, dc in offs]
+    cn = np.zeros((h, w), np.int16)
+    for i in range(8):
+        cn += np.abs(nb[i] - nb[(i + 1) % 8])
+    return np.where(skel > 0, cn // 2, 0)
+
+
+def extract_minutiae(binary: np.ndarray, orientation: np.ndarray, period_px: np.ndarray, *,
+                     border_px: float, thinning: int = cv2.ximgproc.THINNING_ZHANGSUEN,
+                     clean: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Minutiae of a binary ridge image: thinning, crossing number, removal of spurious ones.
+
+    Parameters
+    ----------
+    binary : (H, W) bool, True on ridges.
+    orientation : (H, W) ridge orientation in [0, pi) (core.minutia angle convention).
+    period_px : (H, W) local ridge period in pixels.
+    border_px : minutiae closer than this to the image border are dropped.
+    thinning : cv2.ximgproc thinning type.
+    clean : drop pairs closer than half a period, and spurs, bridges and breaks shorter than
+        0.9 period (both minutiae of each such pair).
+
+    Returns
+    -------
+    col, row : (M,) float64 pixel coordinates.
+    direction : (M,) float64 radians in [0, 2 pi), convention of :class:`RidgeMinutiae`.
+    type : (M,) int64 MinutiaType codes.
+    """
+    b = np.ascontiguousarray(binary, dtype=np.uint8) * 255
+    skel = (cv2.ximgproc.thinning(b, thinningType=thinning) > 0)
+    cn = _crossing_number(skel)
+    h, w = skel.shape
+    cols, rows, types = [], [], []
+    for code, val in ((MinutiaType.ENDING, 1), (MinutiaType.BIFURCATION, 3)):
+        lab, n = ndimage.label(cn == val, structure=np.ones((3, 3)))
+        if n == 0:
+            continue
+        rc = np.array(ndimage.center_of_mass(np.ones_like(lab), lab, np.arange(1, n + 1))).reshape(-1, 2)
+        rows.append(rc[:, 0])
+        cols.append(rc[:, 1])
+        types.append(np.full(n, int(code), np.int64))
+    if not cols:
+        z = np.zeros(0)
+        return z, z, z, np.zeros(0, np.int64)
+    col = np.concatenate(cols)
+    row = np.concatenate(rows)
+    typ = np.concatenate(types)
+    keep = (col >= border_px) & (col <= w - 1 - border_px) & (row >= border_px) & (row <= h - 1 - border_px)
+    col, row, typ = col[keep], row[keep], typ[keep]
+    ri = np.clip(np.round(row).astype(np.int64), 0, h - 1)
+    ci = np.clip(np.round(col).astype(np.int64), 0, w - 1)
+    th = orientation[ri, ci].astype(np.float64)
+    per = period_px[ri, ci].astype(np.float64)
+    # direction sign: skeleton pixels within 0.6 period lie mostly on the ridge body (ending) or
+    # on the two branches (bifurcation); their mean offset along the ridge axis gives the sign
+    rad = int(np.ceil(0.6 * float(np.max(per)) if per.size else 1))
+    dy, dx = np.mgrid[-rad:rad + 1, -rad:rad + 1]
+    spad = np.pad(skel, rad)
+    patches = spad[ri[:, None, None] + rad + dy[None], ci[:, None, None] + rad + dx[None]]
+    disc = (dx ** 2 + dy ** 2)[None] <= (0.6 * per[:, None, None]) ** 2
+    disc &= (dx ** 2 + dy ** 2)[None] >= 4
+    m = patches & disc
+    ax = np.cos(th)[:, None, None]
+    ay = -np.sin(th)[:, None, None]
+    s = np.sum(m * (dx[None] * ax + dy[None] * ay), axis=(1, 2))
+    direction = np.mod(np.where(s >= 0, th, th + np.pi), 2.0 * np.pi)
+    if clean and col.size > 1:
+        pts = np.stack([col, row], axis=1)
+        tree = cKDTree(pts)
+        pairs = tree.query_pairs(r=0.9 * float(np.max(per)), output_type="ndarray")
+        drop = np.zeros(col.size, bool)
+        if pairs.size:
+            i, j = pairs[:, 0], pairs[:, 1]
+            d = np.hypot(col[i] - col[j], row[i] - row[j])
+            pij = 0.5 * (per[i] + per[j])
+            close = d < 0.5 * pij
+            with_bif = (typ[i] == MinutiaType.BIFURCATION) | (typ[j] == MinutiaType.BIFURCATION)
+            dd = np.abs(np.mod(direction[i] - direction[j] + np.pi, 2 * np.pi) - np.pi)
+            brk = (typ[i] == MinutiaType.ENDING) & (typ[j] == MinutiaType.ENDING) & (dd > 2.0)
+            bad = close | ((d < 0.9 * pij) & (with_bif | brk))
+            drop[i[bad]] = True
+            drop[j[bad]] = True
+        col, row, typ, direction = col[~drop], row[~drop], typ[~drop], direction[~drop]
+    return col, row, direction, typ
+
+
+# ----------------------------------------------------------------------------------------------
+# the generator
+
+
+def _as_rng(rng) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+        return np.random.default_rng(int(rng))
+    raise InputError(f"rng must be a numpy Generator or an int seed, got {type(rng).__name__}")
+
+
+def _check_range(name: str, r) -> tuple[float, float]:
+    try:
+        a, b = float(r[0]), float(r[1])
+    except (TypeError, ValueError, IndexError) as exc:
+        raise InputError(f"{name} must be a (min, max) pair of numbers, got {r!r}") from exc
+    if not (np.isfinite(a) and np.isfinite(b) and b > a):
+        raise InputError(f"{name} must be finite with min < max, got {r!r}")
+    return a, b
+
+
+def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[float, float],
+                           w_range_mm: tuple[float, float], core_mm: tuple[float, float] | None = None,
+                           pattern_class: PatternClass | None = None,
+                           period_range_mm: tuple[float, float] = (0.42, 0.52), pixel_mm: float = 0.05,
+                           minutia_density: float = 1.0) -> RidgePattern:
+    """Generate a phantom ridge pattern with its true minutiae, deterministic by seed.
+
+    Ridges are grown SFinGe-style: random seeds are filtered iteratively by a bank of Gabor
+    filters (16 orientations interpolated, two periods blended per pixel) tuned to the local
+    orientation and period, clipping after each pass. The growth runs on an internal grid of
+    pitch ``period_range_mm[0] / 6`` (independent of ``pixel_mm``) that extends 1.5 mm beyond
+    the domain; the final linear response is normalised to unit local amplitude, resampled
+    (bicubic) to the output grid and mapped through ``0.5 + 0.5 tanh(1.25 r) / tanh(1.25)``
+    (clipped), which keeps a smooth, nearly sinusoidal profile.
+
+    Parameters
+    ----------
+    rng : numpy Generator or int seed.
+    u_range_mm : (min, max) across the finger, mm (column axis; pixel centres from min in steps of
+        ``pixel_mm``, ``round((max - min) / pixel_mm)`` columns).
+    w_range_mm : (min, max) along the finger from the tip, mm (row axis).
+    core_mm : (u, w) of the (upper) core, or of the arch's summit; default: the middle of the u
+        range and 40 % of the w range from the tip, jittered by 0.5 mm.
+    pattern_class : class, or None to draw it with :data:`CLASS_FREQUENCIES`.
+    period_range_mm : (min, max) ridge period, mm.
+    pixel_mm : output grid pitch, mm.
+    minutia_density : relative minutia density; 1 gives about 0.2-0.35 minutiae per mm^2, more
+        gives more (more growth seeds), less fewer. Must be > 0.
+
+    Returns
+    -------
+    RidgePattern
+
+    Raises
+    ------
+    InputError
+        On malformed ranges, a non-positive pixel size or density, or a grid too small or too large.
+    """
+    gen = _as_rng(rng)
+    u0, u1 = _check_range("u_range_mm", u_range_mm)
+    w0, w1 = _check_range("w_range_mm", w_range_mm)
+    pmin, pmax = _check_range("period_range_mm", period_range_mm)
+    if pmin <= 0:
+        raise InputError(f"period_range_mm must be positive, got {period_range_mm!r}")
+    if not (np.isfinite(pixel_mm) and pixel_mm > 0):
+        raise InputError(f"pixel_mm must be a positive number, got {pixel_mm!r}")
+    if not (np.isfinite(minutia_density) and minutia_density > 0):
+        raise InputError(f"minutia_density must be a positive number, got {minutia_density!r}")
+    if pixel_mm > 0.5 * pmin:
+        raise InputError(f"pixel_mm={pixel_mm} cannot resolve ridges of period {pmin} mm (need <= {0.5 * pmin})")
+    width = int(round((u1 - u0) / pixel_mm))
+    height = int(round((w1 - w0) / pixel_mm))
+    if width < 8 or height < 8:
+        raise InputError(f"the domain is only {width} x {height} pixels; make it larger or pixel_mm smaller")
+    if width * height > 40_000_000:
+        raise InputError(f"the domain is {width} x {height} pixels, too large")
+
+    layout = _choose_layout(gen, pattern_class, core_mm, (u0, u1), (w0, w1))
+    fields_seed = int(gen.integers(0, 2 ** 31 - 1))
+    half_width = max(4.0, 0.5 * (u1 - u0))
+
+    # growth grid
+    g = pmin / 6.0
+    gu0, gw0 = u0 - _MARGIN_MM, w0 - _MARGIN_MM
+    gw_n = int(np.ceil((u0 + (width - 1) * pixel_mm + _MARGIN_MM - gu0) / g)) + 1
+    gh_n = int(np.ceil((w0 + (height - 1) * pixel_mm + _MARGIN_MM - gw0) / g)) + 1
+    gu = gu0 + g * np.arange(gw_n)
+    gwv = gw0 + g * np.arange(gh_n)
+    GU, GW = np.meshgrid(gu, gwv)
+    theta_g = _orientation_on(layout, GU, GW, fields_seed)
+    per_g = _period_on(layout, GU, GW, fields_seed, (pmin, pmax), half_width)
+    t_g = (per_g - pmin) / (pmax - pmin)
+
+    area_mm2 = (gu[-1] - gu[0]) * (gwv[-1] - gwv[0])
+    n_seeds = max(1, int(round(_SEEDS_PER_MM2 * minutia_density * area_mm2)))
+    seed_img = np.zeros((gh_n, gw_n), np.float32)
+    sr = gen.integers(0, gh_n, n_seeds)
+    sc = gen.integers(0, gw_n, n_seeds)
+    seed_img[sr, sc] = gen.choice(np.array([-1.0, 1.0], np.float32), n_seeds)
+    resp = _grow(seed_img, theta_g, t_g, (pmin / g, pmax / g), _N_ITER)
+    if _FINAL == "clip":
+        resp = cv2.GaussianBlur(resp, (0, 0), _BLUR * pmin / g)
+    r_g = _normalise_amplitude(resp, _NORM_SIG * (pmin + pmax) / g).astype(np.float32)
+
+    # output grid
+    cols = u0 + pixel_mm * np.arange(width)
+    rows = w0 + pixel_mm * np.arange(height)
+    U, W = np.meshgrid(cols, rows)
+    mapx = ((U - gu0) / g).astype(np.float32)
+    mapy = ((W - gw0) / g).astype(np.float32)
+    r_out = cv2.remap(r_g, mapx, mapy, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    k = 1.25
+    ridges = np.clip(0.5 + 0.5 * np.tanh(k * r_out) / np.tanh(k), 0.0, 1.0).astype(np.float32)
+    orientation = _orientation_on(layout, U, W, fields_seed).astype(np.float32)
+    period = _period_on(layout, U, W, fields_seed, (pmin, pmax), half_width).astype(np.float32)
+
+    # true minutiae on a grid at most 0.05 mm
+    if pixel_mm <= _EXTRACT_PIXEL_MM * 1.0001:
+        ex_bin, ex_ori, ex_per, ex_px, ex_u0, ex_w0 = ridges > 0.5, orientation, period / pixel_mm, pixel_mm, u0, w0
+    else:
+        ex_px = _EXTRACT_PIXEL_MM
+        ec = u0 + ex_px * np.arange(int(np.floor((width - 1) * pixel_mm / ex_px)) + 1)
+        er = w0 + ex_px * np.arange(int(np.floor((height - 1) * pixel_mm / ex_px)) + 1)
+        EU, EW = np.meshgrid(ec, er)
+        r_ex = cv2.remap(r_g, ((EU - gu0) / g).astype(np.float32), ((EW - gw0) / g).astype(np.float32),
+                         interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+        ex_bin = r_ex > 0
+        ex_ori = _orientation_on(layout, EU, EW, fields_seed)
+        ex_per = _period_on(layout, EU, EW, fields_seed, (pmin, pmax), half_width) / ex_px
+        ex_u0, ex_w0 = u0, w0
+    mc, mr, md, mt = extract_minutiae(ex_bin, ex_ori, ex_per, border_px=_BORDER_MM / ex_px)
+    minutiae = RidgeMinutiae(u_mm=ex_u0 + ex_px * mc, w_mm=ex_w0 + ex_px * mr,
+                             direction=md.astype(np.float64), type=mt.astype(np.int64))
+    sps = tuple([("core", float(a), float(b)) for a, b in layout.cores]
+                + [("delta", float(a), float(b)) for a, b in layout.deltas])
+    return RidgePattern(ridges=ridges, pixel_mm=float(pixel_mm), origin_mm=(u0, w0),
+                        orientation=orientation, period_mm=period, pattern_class=layout.pattern_class,
+                        singular_points=sps, minutiae=minutiae)
