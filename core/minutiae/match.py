@@ -1,0 +1,199 @@
+"""Template comparison: the MCC global score by LSS-R relaxation, and correspondences by
+spectral matching (Leordeanu and Hebert, ICCV 2005).
+
+Everything is vectorised over cylinder pairs; loops run over relaxation iterations only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.minutiae.mcc import DEFAULT_MCC, MCCParams, MCCTemplate, _dphi, build_template, \
+    local_similarity, psi
+
+
+@dataclass(frozen=True)
+class MatchParams:
+    """Global-score and correspondence parameters (Cappelli et al. 2010, Table 2).
+
+    Attributes
+    ----------
+    min_np, max_np, mu_p, tau_p : number of top pairs n_P averaged by the score (4, 12, 20, 2/5).
+    n_rel, w_r : relaxation iterations and weight (5, 1/2).
+    mu_rho, tau_rho : sigmoids of the pair compatibility rho on distance (5 px at 500 ppi,
+        -8/5), direction difference (pi/12, -30) and radial angle (pi/12, -30).
+    spectral_candidates : candidate assignments for spectral matching (top local similarities).
+    spectral_min_compat : an assignment joins the spectral solution only when its mean
+        compatibility with the pairs already chosen is at least this.
+    """
+
+    min_np: int = 4
+    max_np: int = 12
+    mu_p: float = 20.0
+    tau_p: float = 0.4
+    n_rel: int = 5
+    w_r: float = 0.5
+    mu_rho: tuple = (5.0, np.pi / 12, np.pi / 12)
+    tau_rho: tuple = (-8.0 / 5.0, -30.0, -30.0)
+    spectral_candidates: int = 80
+    spectral_min_compat: float = 0.3
+
+
+DEFAULT_MATCH = MatchParams()
+
+
+@dataclass
+class MatchResult:
+    """Result of comparing two templates.
+
+    Attributes
+    ----------
+    score : MCC LSS-R global similarity in [0, 1].
+    pairs : (K, 2) int indices (into a's and b's minutiae) of the corresponding minutiae found by
+        spectral matching, best first.
+    weights : (K,) float64 principal-eigenvector weight of each pair.
+    """
+
+    score: float
+    pairs: np.ndarray
+    weights: np.ndarray
+
+
+def n_pairs(na: int, nb: int, q: MatchParams = DEFAULT_MATCH) -> int:
+    """n_P of the paper (eq. 23): how many top pairs the global score averages."""
+    z = psi(min(na, nb), q.mu_p, q.tau_p)
+    return int(q.min_np + round(float(z) * (q.max_np - q.min_np)))
+
+
+def compatibility(a: MCCTemplate, b: MCCTemplate, ia: np.ndarray, ib: np.ndarray,
+                  q: MatchParams = DEFAULT_MATCH) -> np.ndarray:
+    """Pairwise geometric compatibility rho(t, k) of assignments (eq. 25).
+
+    Parameters
+    ----------
+    a, b : MCCTemplate; ia, ib : (K,) indices into a.xy / b.xy of K assignments.
+
+    Returns
+    -------
+    (K, K) float64 in [0, 1], the product of three sigmoids of the differences in distance,
+    relative direction and radial angle; the diagonal is 0.
+    """
+    pa, pb = a.xy[ia], b.xy[ib]
+    ta, tb = a.angle[ia], b.angle[ib]
+    da = pa[None, :, :] - pa[:, None, :]                          # t -> k in a
+    db = pb[None, :, :] - pb[:, None, :]
+    d1 = np.abs(np.hypot(da[..., 0], da[..., 1]) - np.hypot(db[..., 0], db[..., 1]))
+    d2 = np.abs(_dphi(_dphi(ta[:, None], ta[None, :]), _dphi(tb[:, None], tb[None, :])))
+    ra = _dphi(ta[:, None], np.arctan2(da[..., 1], da[..., 0]))
+    rb = _dphi(tb[:, None], np.arctan2(db[..., 1], db[..., 0]))
+    d3 = np.abs(_dphi(ra, rb))
+    rho = (psi(d1, q.mu_rho[0], q.tau_rho[0]) * psi(d2, q.mu_rho[1], q.tau_rho[1])
+           * psi(d3, q.mu_rho[2], q.tau_rho[2]))
+    np.fill_diagonal(rho, 0.0)
+    return rho
+
+
+def lss_r(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
+          q: MatchParams = DEFAULT_MATCH) -> float:
+    """Global score by Local Similarity Sort with Relaxation (LSS-R, section 4.3).
+
+    The n_R = min(n_A, n_B) pairs of highest local similarity are relaxed n_rel times with the
+    compatibility rho; the n_P most efficient pairs (relaxed / initial similarity) are averaged.
+
+    Parameters
+    ----------
+    a, b : MCCTemplate; gamma : (len(a), len(b)) local similarity matrix.
+
+    Returns
+    -------
+    float in [0, 1].
+    """
+    na, nb = gamma.shape
+    if na == 0 or nb == 0:
+        return 0.0
+    nr = min(na, nb)
+    flat = gamma.ravel()
+    top = np.argpartition(-flat, nr - 1)[:nr] if nr < flat.size else np.arange(flat.size)
+    top = top[flat[top] > 0]
+    if top.size == 0:
+        return 0.0
+    r, c = np.divmod(top, nb)
+    lam0 = flat[top]
+    rho = compatibility(a, b, a.index[r], b.index[c], q)
+    lam = lam0.copy()
+    denom = max(len(top) - 1, 1)
+    for _ in range(q.n_rel):
+        lam = q.w_r * lam + (1 - q.w_r) * (rho @ lam) / denom
+    eff = lam / lam0
+    npairs = min(n_pairs(na, nb, q), len(top))
+    best = np.argpartition(-eff, npairs - 1)[:npairs]
+    return float(lam[best].mean())
+
+
+def spectral_correspondences(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
+                             q: MatchParams = DEFAULT_MATCH):
+    """Minutia correspondences by spectral matching (Leordeanu and Hebert 2005).
+
+    Candidate assignments are the top local similarities; the affinity matrix holds the local
+    similarity on its diagonal and the geometric compatibility rho between non-conflicting
+    assignments elsewhere; its principal eigenvector ranks the assignments, which are taken
+    greedily while they conflict with none taken and agree with those taken.
+
+    Returns
+    -------
+    pairs : (K, 2) int indices into a.minutiae and b.minutiae; weights : (K,) float64.
+    """
+    na, nb = gamma.shape
+    empty = np.zeros((0, 2), np.intp), np.zeros(0)
+    if na == 0 or nb == 0:
+        return empty
+    flat = gamma.ravel()
+    k = min(q.spectral_candidates, int((flat > 0).sum()))
+    if k == 0:
+        return empty
+    top = np.argpartition(-flat, k - 1)[:k]
+    r, c = np.divmod(top, nb)
+    ia, ib = a.index[r], b.index[c]
+    rho = compatibility(a, b, ia, ib, q)
+    conflict = (r[:, None] == r[None, :]) | (c[:, None] == c[None, :])
+    m = np.where(conflict, 0.0, rho)
+    m[np.diag_indices(k)] = flat[top]
+    w, v = np.linalg.eigh(m)
+    x = np.abs(v[:, -1])
+    order = np.argsort(-x)
+    chosen = []
+    blocked = np.zeros(k, bool)
+    for t in order:                                                # at most k greedy steps
+        if blocked[t] or x[t] <= 1e-9:
+            continue
+        if chosen and rho[t, chosen].mean() < q.spectral_min_compat:
+            continue
+        chosen.append(t)
+        blocked |= conflict[t]
+    chosen = np.array(chosen, np.intp)
+    return np.stack([ia[chosen], ib[chosen]], axis=1), x[chosen]
+
+
+def match(a, b, ppi_a: float = 500.0, ppi_b: float = 500.0, correspondences: bool = True,
+          mcc: MCCParams = DEFAULT_MCC, q: MatchParams = DEFAULT_MATCH) -> MatchResult:
+    """Compare two templates.
+
+    Parameters
+    ----------
+    a, b : MCCTemplate, or minutiae (list of Minutia or (N, 5) array) at ``ppi_a`` / ``ppi_b``.
+    correspondences : also find the corresponding minutiae (spectral matching).
+
+    Returns
+    -------
+    MatchResult.
+    """
+    ta = a if isinstance(a, MCCTemplate) else build_template(a, ppi_a, mcc)
+    tb = b if isinstance(b, MCCTemplate) else build_template(b, ppi_b, mcc)
+    gamma = local_similarity(ta, tb, mcc)
+    score = lss_r(ta, tb, gamma, q)
+    if correspondences:
+        pairs, weights = spectral_correspondences(ta, tb, gamma, q)
+    else:
+        pairs, weights = np.zeros((0, 2), np.intp), np.zeros(0)
+    return MatchResult(score, pairs, weights)

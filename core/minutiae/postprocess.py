@@ -1,0 +1,241 @@
+"""False-minutia removal and the direction and quality of each minutia.
+
+Every rule is one function over arrays of candidates (vectorised over minutiae and pairs):
+border, spurs and short ridges, bridges, broken ridges, clusters.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from core.minutiae.detect import Candidates, Trace, branch_starts, trace
+
+ENDING = 1
+BIFURCATION = 3
+
+
+@dataclass
+class Traced:
+    """Candidates with the traces of their branches.
+
+    Attributes
+    ----------
+    xy : (N, 2) int; kind : (N,) int8 (1 ending, 3 bifurcation).
+    owner : (M,) index of the candidate each branch leaves (1 per ending, 3 per bifurcation).
+    branches : Trace of the M branches.
+    """
+
+    xy: np.ndarray
+    kind: np.ndarray
+    owner: np.ndarray
+    branches: Trace
+
+
+def trace_candidates(skel: np.ndarray, cn: np.ndarray, cand: Candidates, max_steps: int) -> Traced:
+    """Trace the branches of every candidate (one for an ending, three for a bifurcation).
+
+    Candidates whose branch count does not match their type (1 or 3) are dropped.
+
+    Parameters
+    ----------
+    skel : (H, W) bool; cn : (H, W) crossing numbers; cand : Candidates.
+    max_steps : trace length in pixels.
+
+    Returns
+    -------
+    Traced.
+    """
+    owner, start = branch_starts(skel, cand.xy)
+    count = np.bincount(owner, minlength=len(cand.xy))
+    ok = count == np.where(cand.kind == ENDING, 1, 3)
+    keep_idx = np.nonzero(ok)[0]
+    remap = -np.ones(len(cand.xy), np.intp)
+    remap[keep_idx] = np.arange(len(keep_idx))
+    sel = ok[owner]
+    owner = remap[owner[sel]]
+    start = start[sel]
+    xy = cand.xy[keep_idx]
+    tr = trace(skel, cn, start, xy[owner], max_steps)
+    return Traced(xy, cand.kind[keep_idx], owner, tr)
+
+
+def branch_vectors(t: Traced, length: int) -> np.ndarray:
+    """Unit vector (x, y) from each branch's minutia to its path point ``length`` steps on.
+
+    Parameters
+    ----------
+    t : Traced; length : int steps (clipped to the trace).
+
+    Returns
+    -------
+    (M, 2) float64 unit vectors (image coordinates, y down).
+    """
+    k = np.minimum(t.branches.steps, length)
+    pts = t.branches.path[np.arange(len(k)), k]
+    v = (pts - t.xy[t.owner]).astype(np.float64)
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return v / np.maximum(n, 1e-9)
+
+
+def minutia_angles(t: Traced, theta: np.ndarray, coherence: np.ndarray, length: int,
+                   snap_deg: float = 30.0) -> np.ndarray:
+    """Direction of every minutia as an image angle (radians from +x toward +y down).
+
+    Ending: along its ridge, away from the minutia. Bifurcation: the bisector of its two
+    closest branches (along the valley between them). The traced angle is replaced by the
+    (sign-resolved) orientation field where both agree within ``snap_deg``.
+
+    Parameters
+    ----------
+    t : Traced; theta, coherence : (H, W) orientation field; length : trace steps used.
+
+    Returns
+    -------
+    (N,) float64 image angles in [0, 2 pi).
+    """
+    v = branch_vectors(t, length)
+    n = len(t.xy)
+    order = np.argsort(t.owner, kind="stable")
+    vs = v[order]
+    ow = t.owner[order]
+    ang = np.zeros(n)
+    end = t.kind == ENDING
+    first = np.searchsorted(ow, np.arange(n))
+    ang[end] = np.arctan2(vs[first[end], 1], vs[first[end], 0])
+    bif = np.nonzero(~end)[0]
+    if bif.size:
+        b = vs[first[bif][:, None] + np.arange(3)[None, :]]          # (B, 3, 2)
+        pairs = np.array([(0, 1), (1, 2), (0, 2)])
+        dots = np.einsum("bpk,bpk->bp", b[:, pairs[:, 0]], b[:, pairs[:, 1]])
+        best = pairs[np.argmax(dots, axis=1)]
+        s = b[np.arange(len(bif)), best[:, 0]] + b[np.arange(len(bif)), best[:, 1]]
+        ang[bif] = np.arctan2(s[:, 1], s[:, 0])
+    x, y = t.xy[:, 0], t.xy[:, 1]
+    field = theta[y, x].astype(np.float64)
+    diff = np.mod(ang - field + np.pi / 2, np.pi) - np.pi / 2     # in [-pi/2, pi/2)
+    snapped = ang - diff
+    use = (np.abs(diff) < np.deg2rad(snap_deg)) & (coherence[y, x] > 0.3)
+    return np.mod(np.where(use, snapped, ang), 2 * np.pi)
+
+
+def spur_and_short_ridge(t: Traced, max_len: int) -> np.ndarray:
+    """Candidates to drop because an ending's ridge meets another minutia within ``max_len``.
+
+    Ending to ending: a short ridge (both go); ending to a junction: a spur (the ending and the
+    bifurcation at the junction go).
+
+    Returns
+    -------
+    (N,) bool, True = remove.
+    """
+    n = len(t.xy)
+    bad = np.zeros(n, bool)
+    tr = t.branches
+    short = tr.steps <= max_len
+    e = (t.kind[t.owner] == ENDING) & short & (tr.stop > 0)
+    bad[t.owner[e]] = True
+    # the minutia at the far end of each such trace
+    far = _nearest(t.xy, tr.end[e], radius=2.0)
+    bad[far[far >= 0]] = True
+    return bad
+
+
+def bridges(t: Traced, max_len: int) -> np.ndarray:
+    """Bifurcations joined to another bifurcation by a branch shorter than ``max_len``.
+
+    Returns
+    -------
+    (N,) bool, True = remove (both ends of the bridge).
+    """
+    n = len(t.xy)
+    bad = np.zeros(n, bool)
+    tr = t.branches
+    b = (t.kind[t.owner] == BIFURCATION) & (tr.stop == 2) & (tr.steps <= max_len)
+    far = _nearest(t.xy, tr.end[b], radius=2.0)
+    hit = far >= 0
+    bad[t.owner[b][hit]] = True
+    bad[far[hit]] = True
+    return bad
+
+
+def broken_ridges(xy: np.ndarray, kind: np.ndarray, angle: np.ndarray, max_dist: float,
+                  max_angle_deg: float = 45.0) -> np.ndarray:
+    """Pairs of endings facing each other across a short gap (a broken ridge).
+
+    Two endings within ``max_dist`` whose directions are opposite within ``max_angle_deg`` and
+    whose joining segment runs along them.
+
+    Returns
+    -------
+    (N,) bool, True = remove.
+    """
+    bad = np.zeros(len(xy), bool)
+    e = np.nonzero(kind == ENDING)[0]
+    if e.size < 2:
+        return bad
+    p = xy[e].astype(np.float64)
+    d = p[None, :, :] - p[:, None, :]                                # (E, E, 2) from i to j
+    dist = np.linalg.norm(d, axis=2)
+    a = angle[e]
+    tol = np.deg2rad(max_angle_deg)
+    opposite = _adiff(a[:, None], a[None, :] + np.pi) < tol
+    seg = np.arctan2(d[..., 1], d[..., 0])
+    # ending i's ridge points away from j: i's direction is opposite to the segment i -> j
+    along = _adiff(a[:, None], seg + np.pi) < tol
+    pair = (dist <= max_dist) & (dist > 0) & opposite & along & along.T
+    bad[e] = pair.any(axis=1)
+    return bad
+
+
+def clusters(xy: np.ndarray, radius: float, max_neighbours: int) -> np.ndarray:
+    """Minutiae with more than ``max_neighbours`` others within ``radius`` pixels.
+
+    Returns
+    -------
+    (N,) bool, True = remove.
+    """
+    if len(xy) == 0:
+        return np.zeros(0, bool)
+    p = xy.astype(np.float64)
+    dist = np.linalg.norm(p[:, None] - p[None, :], axis=2)
+    return (dist <= radius).sum(axis=1) - 1 > max_neighbours
+
+
+def border_distance(mask: np.ndarray) -> np.ndarray:
+    """Distance in pixels from every pixel to the nearest background or image-edge pixel.
+
+    Returns
+    -------
+    (H, W) float32.
+    """
+    m = np.pad(mask.astype(np.uint8), 1)
+    return cv2.distanceTransform(m, cv2.DIST_L2, 5)[1:-1, 1:-1]
+
+
+def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, border: float) -> np.ndarray:
+    """ISO-scale quality (0-100) from the local coherence and the distance to the border.
+
+    Returns
+    -------
+    (N,) int.
+    """
+    if len(xy) == 0:
+        return np.zeros(0, int)
+    c = coherence[xy[:, 1], xy[:, 0]]
+    b = np.clip(dist[xy[:, 1], xy[:, 0]] / (3 * border), 0, 1)
+    return np.clip(np.rint(100 * np.sqrt(c) * (0.5 + 0.5 * b)), 1, 100).astype(int)
+
+
+def _nearest(xy: np.ndarray, pts: np.ndarray, radius: float) -> np.ndarray:
+    """Index of the candidate nearest each point within ``radius`` (-1 when none)."""
+    if len(pts) == 0 or len(xy) == 0:
+        return -np.ones(len(pts), np.intp)
+    d = np.linalg.norm(pts[:, None, :].astype(float) - xy[None, :, :].astype(float), axis=2)
+    j = np.argmin(d, axis=1)
+    return np.where(d[np.arange(len(pts)), j] <= radius, j, -1)
+
+
+def _adiff(a, b):
+    return np.abs(np.mod(a - b + np.pi, 2 * np.pi) - np.pi)
