@@ -142,8 +142,9 @@ def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: i
     ----------
     minutiae : iterable of Minutia
         Pixel coordinates on the ``width`` x ``height`` image (origin top-left, y down),
-        direction per :mod:`core.minutia`. Coordinates are rounded to whole pixels; a minutia
-        less than one pixel outside the image is moved onto its border.
+        direction per :mod:`core.minutia`. Coordinates are rounded to whole pixels (a minutia
+        less than one pixel outside the image is moved onto its border) and directions to the
+        angle step of ``format``, so the template equals what reading its record gives back.
     width, height : int
         Image size in pixels.
     ppi : float
@@ -174,6 +175,10 @@ def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: i
         raise TemplateValueError(f"resolution {ppi} ppi must be positive")
     if not 0 <= int(finger_quality) <= 100:
         raise TemplateValueError(f"finger quality {finger_quality} must be 0-100")
+    if TemplateFormat(format) == TemplateFormat.ISO_19794_2_2005:
+        def quantise(d): return iso_angle_to_radians(radians_to_iso_angle(d))
+    else:
+        def quantise(d): return ansi_angle_to_radians(radians_to_ansi_angle(d))
     placed = []
     for k, m in enumerate(minutiae, 1):
         x, y = float(m.x), float(m.y)
@@ -182,7 +187,7 @@ def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: i
                 f"minutia {k} at ({x:.1f}, {y:.1f}) lies outside the {width}x{height} image")
         x = min(max(round(x), 0), width - 1)
         y = min(max(round(y), 0), height - 1)
-        placed.append(Minutia(float(x), float(y), m.direction, m.type, m.quality))
+        placed.append(Minutia(float(x), float(y), quantise(m.direction), m.type, m.quality))
     if len(placed) > 255:
         raise TemplateValueError(f"{len(placed)} minutiae: a view holds at most 255; keep the "
                                  "255 of highest quality")

@@ -24,7 +24,7 @@ ANSI_ANGLE_UNIT_DEG = 2.0
 
 def ansi_angle_to_radians(code: int) -> float:
     """Direction in radians (core.minutia convention) of an ANSI angle byte (units of 2 deg)."""
-    return math.radians(2.0 * int(code)) % TWO_PI
+    return (int(code) * TWO_PI / 180.0) % TWO_PI
 
 
 def radians_to_ansi_angle(direction: float) -> int:
@@ -59,7 +59,7 @@ def decode_ansi(data: bytes) -> Decoded:
             f"the ANSI/INCITS 378 header declares a record of {declared} bytes, shorter than its "
             f"own {header_size}-byte header")
     if declared > len(data):
-        raise TruncatedTemplateError(declared, len(data), "the record (length from its header)")
+        raise TruncatedTemplateError(declared, len(data), "the record declared in its header")
     product_owner = cur.u16("the CBEFF product owner")
     product_type = cur.u16("the CBEFF product type")
     equipment = cur.u16("the capture equipment")

@@ -229,7 +229,7 @@ def finish(decoded: Decoded, tolerant: bool) -> Template:
         more = f" (and {len(decoded.issues) - 1} more)" if len(decoded.issues) > 1 else ""
         raise TemplateFormatError(
             f"{template.format.value} record rejected in strict mode: {decoded.issues[0]}{more}; "
-            "read it with tolerant=True to accept it with warnings")
+            "a tolerant read (the default, tolerant=True) accepts it with warnings")
     template.warnings = list(decoded.issues)
     return template
 
@@ -250,7 +250,7 @@ def decode_iso(data: bytes) -> Decoded:
             f"the ISO/IEC 19794-2 header declares a record of {declared} bytes, shorter than its "
             f"own {HEADER_SIZE}-byte header")
     if declared > len(data):
-        raise TruncatedTemplateError(declared, len(data), "the record (length from its header)")
+        raise TruncatedTemplateError(declared, len(data), "the record declared in its header")
     equipment = cur.u16("the capture equipment")
     width, height = cur.u16("the image width"), cur.u16("the image height")
     x_res, y_res = cur.u16("the x resolution"), cur.u16("the y resolution")
