@@ -272,6 +272,15 @@ def test_truncated_file(tmp_path, ext):
         read_image(path)
 
 
+@pytest.mark.parametrize("cut", [1, 12, 13, 20])
+def test_png_cut_in_its_last_chunks_is_truncated(tmp_path, cut):
+    data = encode_image(_smooth(16, 16, 1.0, 1.0, False), "png", ppi=500)
+    path = tmp_path / "end.png"
+    path.write_bytes(data[:-cut])
+    with pytest.raises(ImageFormatError, match=r"end\.png.*truncated or corrupt"):
+        read_image(path)
+
+
 def test_missing_file_is_a_typed_error(tmp_path):
     with pytest.raises(ImageFormatError, match="cannot read"):
         read_image(tmp_path / "absent.png", ppi=500)

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import io
 import math
+import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -107,6 +109,8 @@ def _open(path: Path) -> Image.Image:
         raise ImageFormatError(f"{path}: cannot read the file ({exc.strerror or exc})") from exc
     if not data:
         raise ImageFormatError(f"{path}: the file is empty (0 bytes), not an image")
+    if data.startswith(_PNG_SIGNATURE):
+        _check_png_chunks(path, data)
     try:
         im = Image.open(io.BytesIO(data))
         im.load()
@@ -127,6 +131,34 @@ def _open(path: Path) -> Image.Image:
     im.format, im.info = fmt, info  # exif_transpose returns a copy without them
     im.fp_tiff_tags = tags  # type: ignore[attr-defined]
     return im
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _check_png_chunks(path: Path, data: bytes) -> None:
+    """Verify every PNG chunk's length and CRC up to IEND (Pillow accepts a PNG cut inside
+    its last chunks). The loop runs over chunks (a handful), not pixels."""
+    pos = len(_PNG_SIGNATURE)
+    while True:
+        if pos + 12 > len(data):
+            raise ImageFormatError(
+                f"{path}: the PNG file is truncated or corrupt (it ends before its IEND chunk); "
+                "capture or copy it again")
+        length, kind = struct.unpack_from(">I4s", data, pos)
+        end = pos + 12 + length
+        if end > len(data):
+            raise ImageFormatError(
+                f"{path}: the PNG file is truncated or corrupt (chunk {kind!r} at offset {pos} "
+                f"needs {length} bytes); capture or copy it again")
+        (crc,) = struct.unpack_from(">I", data, end - 4)
+        if zlib.crc32(data[pos + 4: end - 4]) != crc:
+            raise ImageFormatError(
+                f"{path}: the PNG file is truncated or corrupt (bad CRC in chunk {kind!r} at "
+                f"offset {pos}); capture or copy it again")
+        if kind == b"IEND":
+            return
+        pos = end
 
 
 def _tiff_tags(im: Image.Image) -> dict:

@@ -453,6 +453,9 @@ def _binary_list_element(data: bytes, offset: int, el: _Element, endian: str, na
                 out.update({p.name: arr[p.name].astype(p.dtype) for p in el.props if not p.is_list})
             return offset + el.count * dt.itemsize
     # Irregular lists: walk the records (only the offsets; the values are gathered afterwards).
+    smallest = sum(np.dtype(p.count_dtype if p.is_list else p.dtype).itemsize for p in el.props)
+    if el.count * smallest > len(data) - offset:
+        _binary_truncated(name, el, smallest, len(data) - offset)
     n_scalar = [p for p in el.props if not p.is_list]
     offsets = np.empty((el.count, len(n_scalar)), dtype=np.int64) if out is not None else None
     steps = []
@@ -560,6 +563,8 @@ def _ascii_list_element(values: np.ndarray, pos: int, el: _Element, name: str):
             cols = {p.name: block[:, s] for s, p in zip(starts, el.props) if not p.is_list}
             return cols, pos + el.count * rec
     # Mixed list lengths: walk the records.
+    if el.count * len(el.props) > len(values) - pos:
+        _ascii_truncated(name, el, len(el.props), len(values) - pos)
     scalar = [p for p in el.props if not p.is_list]
     idx = np.empty((el.count, len(scalar)), dtype=np.int64)
     n = len(values)
