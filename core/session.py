@@ -10,7 +10,7 @@ import contextlib
 import os
 import threading
 from dataclasses import dataclass, replace
-from datetime import datetime
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
@@ -27,7 +27,7 @@ from core.session_manifest import (CONTACT_DIR, FINGERS_DIR, FORMAT_NAME, FORMAT
                                    StepStatus, current_captures, extension_of,
                                    finger_folder_name, format_timestamp, is_safe_component,
                                    normalise_meta, normalise_quality, parse_timestamp,
-                                   payload_problem, protocol_step, relpath_problem,
+                                   payload_problem, protocol_step, relpath_problem, sample_indices,
                                    sniff_extension, step_problem)
 
 __all__ = [
@@ -36,7 +36,7 @@ __all__ = [
     "FingerRecord", "ProtocolStep", "Session", "SessionCapture", "SessionLookupError",
     "SessionManifest", "SessionProblem", "SessionWriteError", "SessionWriter", "StationInfo",
     "StepRecord", "StepStatus", "finger_folder_name", "format_timestamp", "parse_timestamp",
-    "protocol_step", "read_session", "verify_session",
+    "protocol_step", "read_session", "sample_indices", "verify_session",
 ]
 
 
@@ -116,7 +116,8 @@ class SessionWriter:
                     "continue it, or choose a new folder")
             self._load(header)
         else:
-            if self.folder.exists() and (not self.folder.is_dir() or any(self.folder.iterdir())):
+            if self.folder.exists() and (not self.folder.is_dir() or any(
+                    not p.name.endswith(TEMP_SUFFIX) for p in self.folder.iterdir())):
                 raise SessionWriteError(
                     f"{self.folder}: not an empty folder and holds no {MANIFEST_NAME}; a new "
                     "session needs a new or empty folder")
@@ -467,7 +468,7 @@ class SessionWriter:
         if not isinstance(moment, datetime) or moment.tzinfo is None:
             raise SessionWriteError(f"{self.folder}: {what} must be a timezone-aware datetime "
                                     f"(UTC), got {moment!r}")
-        return moment
+        return moment.astimezone(timezone.utc)
 
     def _position(self, position: int | FingerPosition) -> FingerPosition:
         try:
@@ -673,6 +674,7 @@ class Session:
         For a sequence stored as one multi-page file, that capture is returned once; its
         ``sampled_pages`` says which pages.
         """
+        self.finger(position)
         frames = [c for c in self.captures(position, "contact-roll") if c.sampled_count]
         return sorted(frames, key=lambda c: (c.frame_index is None, c.frame_index or 0))
 

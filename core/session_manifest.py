@@ -120,6 +120,25 @@ def protocol_step(name: str) -> ProtocolStep:
             f"unknown protocol step {name!r}; the steps are {', '.join(STEP_NAMES)}") from None
 
 
+def sample_indices(frame_count: int, count: int = SAMPLED_FRAME_COUNT) -> list[int]:
+    """Indices of ``count`` frames sampled uniformly from a sequence of ``frame_count`` frames.
+
+    The first and last frames are always included (``floor(i * (n - 1) / (count - 1) + 0.5)``);
+    the recorder and the phantom generator use it so that both mark the same frames.
+
+    Raises
+    ------
+    SessionError
+        If the sequence has fewer than ``count`` frames.
+    """
+    if frame_count < count or count < 1:
+        raise SessionError(f"a rolling sequence of {frame_count} frames cannot give {count} "
+                           "sampled frames; record a longer roll")
+    if count == 1:
+        return [0]
+    return [math.floor(i * (frame_count - 1) / (count - 1) + 0.5) for i in range(count)]
+
+
 def finger_folder_name(position: int | FingerPosition) -> str:
     """Folder name of a finger inside ``fingers/``, e.g. ``"02-right-index"``."""
     pos = FingerPosition(position)

@@ -27,7 +27,7 @@ from core.errors import SessionError, SessionFormatError, SessionIntegrityError
 from core.finger import FingerPosition
 from core.session import (MANIFEST_NAME, PROTOCOL_STEPS, SAMPLED_FRAME_COUNT, STEP_NAMES,
                           SessionLookupError, SessionManifest, SessionWriteError, SessionWriter,
-                          StepStatus, read_session, verify_session)
+                          StepStatus, read_session, sample_indices, verify_session)
 
 REPO = Path(__file__).resolve().parents[1]
 T0 = datetime(2026, 3, 1, 9, 0, 0, tzinfo=timezone.utc)
@@ -80,7 +80,7 @@ def record_finger(w: SessionWriter, position: int = 2, frames: int = 10) -> list
                                meta={"pose": [1, 2, 3]}))
     for name in ("photo-frontal", "photo-left", "photo-right"):
         acked.append(w.add_capture(position, name, JPEG, device=PHONE, quality={"sharpness": 1.5}))
-    sampled = set(np.linspace(0, frames - 1, SAMPLED_FRAME_COUNT).round().astype(int).tolist())
+    sampled = set(sample_indices(frames))
     with w.batch():
         for i in range(frames):
             acked.append(w.add_capture(position, "contact-roll", png(i), device=SENSOR,
@@ -189,6 +189,33 @@ def test_retake_of_contact_frame_keeps_its_index(tmp_path):
     assert frames[3] not in session.sampled_frames(1) and again in session.sampled_frames(1)
 
 
+def test_timestamps_are_stored_in_utc_with_z(tmp_path):
+    cest = timezone(timedelta(hours=2))
+    with new_writer(tmp_path / "s", started=datetime(2026, 6, 1, 11, 0, tzinfo=cest)) as w:
+        cap = w.add_capture(2, "scan-left", PLY, device=SCANNER,
+                            timestamp=datetime(2026, 6, 1, 11, 0, 1, 250000, tzinfo=cest))
+    raw = load(tmp_path / "s")
+    assert raw["started"] == "2026-06-01T09:00:00Z"
+    assert raw["fingers"][0]["steps"][0]["captures"][0]["timestamp"] == \
+        "2026-06-01T09:00:01.250000Z"
+    assert cap.timestamp.tzinfo == timezone.utc
+    assert read_session(tmp_path / "s").captures() == [cap]
+
+
+@given(st.integers(8, 5000))
+def test_property_sample_indices_are_uniform_and_distinct(n):
+    idx = sample_indices(n)
+    assert len(idx) == SAMPLED_FRAME_COUNT == len(set(idx))
+    assert idx == sorted(idx) and idx[0] == 0 and idx[-1] == n - 1
+    gaps = [b - a for a, b in zip(idx, idx[1:])]
+    assert max(gaps) - min(gaps) <= 1
+
+
+def test_sample_indices_needs_eight_frames():
+    with pytest.raises(SessionError, match="7 frames"):
+        sample_indices(7)
+
+
 # -- the writer's refusals -----------------------------------------------------------------
 
 def test_writer_refuses_existing_session_and_non_empty_folder(tmp_path):
@@ -201,6 +228,10 @@ def test_writer_refuses_existing_session_and_non_empty_folder(tmp_path):
         new_writer(tmp_path / "other")
     with pytest.raises(SessionWriteError, match="operator"):
         new_writer(tmp_path / "new", operator="")
+    (tmp_path / "crashed").mkdir()  # died while writing its first manifest: reusable
+    (tmp_path / "crashed" / ".session.json.abc.tmp").write_text("{")
+    new_writer(tmp_path / "crashed").finish()
+    assert read_session(tmp_path / "crashed").captures() == []
 
 
 def test_resume_continues_an_unfinished_session(tmp_path):
