@@ -10,14 +10,15 @@ from typing import Iterable
 
 from core.atomic import atomic_write_bytes
 from core.minutia import Minutia
-from core.templates.ansi378 import (ANSI_ANGLE_UNIT_DEG, LONG_HEADER_SIZE, SHORT_HEADER_SIZE,
+from core.templates.ansi378 import (ANSI_ANGLE_UNIT_DEG, SHORT_HEADER_SIZE,
                                     ansi_angle_to_radians, decode_ansi, radians_to_ansi_angle,
                                     read_ansi, write_ansi)
 from core.templates.errors import (TemplateError, TemplateFormatError, TemplateValueError,
                                    TruncatedTemplateError)
 from core.templates.iso19794_2 import (HEADER_SIZE as ISO_HEADER_SIZE, ISO_ANGLE_UNIT_DEG, Decoded,
-                                       check_magic, decode_iso, finish, iso_angle_to_radians,
-                                       radians_to_iso_angle, read_iso, write_iso)
+                                       _round, check_magic, decode_iso, finish,
+                                       iso_angle_to_radians, radians_to_iso_angle, read_iso,
+                                       write_iso)
 from core.templates.model import (ExtendedDataBlock, Template, TemplateFormat, View,
                                   impression_type_name, ppcm_to_ppi, ppi_to_ppcm)
 
@@ -185,8 +186,8 @@ def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: i
         if not (-1.0 < x < width and -1.0 < y < height):
             raise TemplateValueError(
                 f"minutia {k} at ({x:.1f}, {y:.1f}) lies outside the {width}x{height} image")
-        x = min(max(round(x), 0), width - 1)
-        y = min(max(round(y), 0), height - 1)
+        x = min(max(_round(x), 0), width - 1)
+        y = min(max(_round(y), 0), height - 1)
         placed.append(Minutia(float(x), float(y), quantise(m.direction), m.type, m.quality))
     if len(placed) > 255:
         raise TemplateValueError(f"{len(placed)} minutiae: a view holds at most 255; keep the "
