@@ -660,3 +660,11 @@ def test_property_parser_raises_only_session_format_errors(data):
 def test_property_garbage_bytes_are_a_format_error(raw):
     with pytest.raises(SessionFormatError):
         SessionManifest.from_json(raw)
+
+
+def test_example_manifest_in_the_format_doc_is_valid():
+    text = (REPO / "docs" / "formats" / "session.md").read_text("utf-8")
+    block = text.split("```json\n", 1)[1].split("\n```", 1)[0]
+    manifest = SessionManifest.from_json(block.encode("utf-8"), source="docs/formats/session.md")
+    assert manifest.to_json() == (block + "\n").encode("utf-8")
+    assert manifest.finger(2).step("scan-left").current[0].retake_of == "02-scan-left-1"
