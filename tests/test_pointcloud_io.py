@@ -287,7 +287,10 @@ def test_nan_coordinates_are_counted_and_named(tmp_path, binary):
         arr[3, 2] = np.inf
         data = head + b"end_header\n" + arr.tobytes()
     else:
-        data = good.replace(b"1.0 1.0 1.0\n", b"nan 1.0 1.0\n", 1)
+        head, body = good.split(b"end_header\n")
+        lines = body.split(b"\n")
+        lines[1] = b"nan 1 1"
+        data = head + b"end_header\n" + b"\n".join(lines)
     path = tmp_path / "nan.ply"
     path.write_bytes(data)
     with pytest.raises(PointCloudError, match=rf"nan\.ply.*{2 if binary else 1} of 5 points have NaN"):

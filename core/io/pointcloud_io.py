@@ -9,6 +9,7 @@ import io
 import re
 import struct
 import warnings
+from itertools import chain
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,6 +51,7 @@ _META_PREFIX = "fpstation-attribute"
 _WRITER_COMMENT = "comment written by fpstation core.io.pointcloud_io"
 _TRAILING_OK = b" \t\r\n"
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
+_ASCII_BLOCK = 65536  # rows formatted per block by the ascii writer
 _RESERVED = {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue"}
 
 
@@ -173,12 +175,24 @@ def ply_bytes(cloud: PointCloud, *, binary: bool = True, coord_dtype: str = "flo
         for name, col in columns:
             rec[name] = col
         return head + rec.tobytes()
-    if n == 0:
-        return head
-    text = columns[0][1].astype(str)
-    for _, col in columns[1:]:
-        text = np.strings.add(np.strings.add(text, " "), col.astype(str))
-    return head + ("\n".join(text.tolist()) + "\n").encode("ascii")
+    return head + _ascii_rows([col for _, col in columns], n)
+
+
+def _ascii_rows(cols: list[np.ndarray], n: int) -> bytes:
+    """ASCII body: one line per point, values exact on reading back.
+
+    float64 uses Python's shortest round-trip repr (``%r``), float32 nine significant digits
+    (enough to recover every float32 exactly), integers ``%d``. Formatting runs in C over blocks
+    of rows (one ``%`` over a whole block), not in a Python loop per point.
+    """
+    fmts = ["%r" if c.dtype == np.float64 else "%.9g" if c.dtype.kind == "f" else "%d" for c in cols]
+    row = " ".join(fmts)
+    out = []
+    for start in range(0, n, _ASCII_BLOCK):
+        stop = min(n, start + _ASCII_BLOCK)
+        values = tuple(chain.from_iterable(zip(*[c[start:stop].tolist() for c in cols])))
+        out.append((("\n".join([row] * (stop - start)) + "\n") % values).encode("ascii"))
+    return b"".join(out)
 
 
 # --------------------------------------------------------------------------- helpers (shared)
