@@ -40,6 +40,20 @@ __all__ = [
 ]
 
 
+def _fsync_dir(folder: Path) -> None:
+    """Make a folder's entries durable (no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 # --------------------------------------------------------------------------------------------
 # Writer
 # --------------------------------------------------------------------------------------------
@@ -105,6 +119,8 @@ class SessionWriter:
         self._files: set[str] = set()
         self._ids: set[str] = set()
         self._finished: datetime | None = None
+        self._synced_dirs: set[Path] = set()
+        fingers = list(fingers or ())
         header = {"session_id": session_id, "station_id": station_id,
                   "software_version": software_version, "operator": operator,
                   "subject_pseudonym": subject_pseudonym}
@@ -131,11 +147,11 @@ class SessionWriter:
             self._header = header
             self._started = self._aware(started if started is not None else self._clock(),
                                         "started")
-        for position in fingers or ():
+        for position in fingers:
             self._finger(position)
         if not manifest_path.exists() or fingers:
             try:
-                self.folder.mkdir(parents=True, exist_ok=True)
+                self._ensure_dir(self.folder)
             except OSError as exc:
                 raise SessionWriteError(f"{self.folder}: cannot create the session folder: "
                                         f"{exc}") from exc
@@ -545,10 +561,25 @@ class SessionWriter:
             k += 1
         return f"{int(pos):02d}-{proto.name}-{k}"
 
+    def _ensure_dir(self, folder: Path) -> None:
+        """Create ``folder`` and make its entry durable (fsync every parent it was created in)."""
+        if folder in self._synced_dirs:
+            return
+        created = []
+        probe = folder
+        while not probe.exists():
+            created.append(probe)
+            probe = probe.parent
+        folder.mkdir(parents=True, exist_ok=True)
+        for made in created:
+            _fsync_dir(made.parent)
+        self._synced_dirs.add(folder)
+
     def _write_file(self, rel: str, data: bytes, where: str) -> str:
         target = self.folder / rel
         sha = sha256_bytes(data)
         try:
+            self._ensure_dir(target.parent)
             atomic_write_bytes(target, data)
             actual = sha256_file(target)
         except OSError as exc:

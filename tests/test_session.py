@@ -523,7 +523,7 @@ for i in range(10):
 """
 
 
-@pytest.mark.parametrize("crash_at", [3, 6, 9, 14])
+@pytest.mark.parametrize("crash_at", [1, 2, 3, 5, 8, 13, 21, 34])
 def test_hard_crash_leaves_a_manifest_listing_only_complete_files(tmp_path, crash_at):
     folder = tmp_path / "s"
     code = _CRASHER.format(repo=str(REPO), folder=str(folder), crash_at=crash_at)
