@@ -529,6 +529,10 @@ def test_hard_crash_leaves_a_manifest_listing_only_complete_files(tmp_path, cras
     code = _CRASHER.format(repo=str(REPO), folder=str(folder), crash_at=crash_at)
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60)
     assert proc.returncode == 17, proc.stderr.decode()
+    if not (folder / MANIFEST_NAME).exists():   # died before the first manifest: nothing acked
+        assert not list(folder.rglob("*.png"))
+        new_writer(folder).finish()             # and the folder can be used again
+        return
     session = read_session(folder)      # parses, and every listed file is whole
     listed = {c.path for c in session.captures()}
     on_disk = {p.relative_to(folder).as_posix() for p in folder.rglob("*.png")}
