@@ -71,3 +71,79 @@ def run_cli(*args: str, env: dict | None = None, timeout: float = 120) -> subpro
     full_env.update(env or {})
     return subprocess.run([sys.executable, "-m", "station.cli", *args], cwd=REPO, env=full_env,
                           capture_output=True, text=True, timeout=timeout)
+
+
+# --------------------------------------------------------------------------------------------
+# Tiny recorded sessions, made with the real SessionWriter.
+# --------------------------------------------------------------------------------------------
+
+def tiny_png(seed: int, size: int = 16) -> bytes:
+    """A small grey PNG at 500 ppi, different for each seed."""
+    import numpy as np
+
+    from core.io.image_io import encode_image
+    rng = np.random.default_rng(seed)
+    return encode_image(rng.integers(0, 256, (size, size), dtype=np.uint8), "png", ppi=500.0)
+
+
+def tiny_ply(seed: int, n: int = 8) -> bytes:
+    """A small binary PLY point cloud (mm), different for each seed."""
+    import numpy as np
+
+    from core.io.pointcloud_io import ply_bytes
+    from core.pointcloud import PointCloud
+    rng = np.random.default_rng(seed)
+    return ply_bytes(PointCloud(rng.normal(0, 5, (n, 3))))
+
+
+def make_session(folder: Path, *, seed: int = 1, subject: str | None = None,
+                 fingers: tuple[int, ...] = (2,), frames: int = 8, photos: bool = True,
+                 retake: bool = False, truth: bool = True, png_size: int = 16) -> Path:
+    """Record a tiny but complete session: per finger 2 scans, 3 photos, a roll of ``frames``.
+
+    Every payload is distinct (seeded); the eight sampled frames are spread over the roll.
+    """
+    from datetime import datetime, timedelta, timezone
+
+    from core.capture import DeviceIdentity
+    from core.session import SessionWriter
+
+    t0 = datetime(2026, 3, 1, 9, 0, tzinfo=timezone.utc) + timedelta(days=seed)
+    tick = iter(range(1, 10_000_000))
+
+    def clock():
+        return t0 + timedelta(seconds=next(tick))
+
+    scanner = DeviceIdentity("scanner", "SL-1", f"SN{seed}", "1.0", "emu://scanner")
+    phone = DeviceIdentity("phone", "P-2", "PH7", "2.1", "emu://phone")
+    ftir = DeviceIdentity("ftir", "F-3", "FT9", "3.0", "emu://ftir")
+    k = seed * 100_000
+    with SessionWriter(folder, session_id=f"sess-{seed:05d}", station_id="booth-1",
+                       software_version="test", operator=f"operator-{seed}",
+                       subject_pseudonym=subject or f"SUBJ-{seed:05d}", clock=clock) as w:
+        for pos in fingers:
+            for step in ("scan-left", "scan-right"):
+                k += 1
+                cap = w.add_capture(pos, step, tiny_ply(k), device=scanner,
+                                    quality={"points": 8.0, "coverage": 0.5})
+            if retake:
+                k += 1
+                w.add_capture(pos, "scan-right", tiny_ply(k), device=scanner,
+                              quality={"points": 8.0, "coverage": 0.9}, retake_of=cap.id)
+            if photos:
+                for step in ("photo-frontal", "photo-left", "photo-right"):
+                    k += 1
+                    w.add_capture(pos, step, tiny_png(k, png_size), device=phone,
+                                  quality={"sharpness": 0.7})
+            sampled = {round(i * (frames - 1) / 7) for i in range(8)} if frames >= 8 else set()
+            with w.batch():
+                for i in range(frames):
+                    k += 1
+                    w.add_capture(pos, "contact-roll", tiny_png(k, png_size), device=ftir,
+                                  quality={"contact_area": 0.4}, frame_index=i,
+                                  sampled=i in sampled)
+            if frames >= 8:
+                w.mark_step(pos, "contact-roll", "done")
+        if truth:
+            w.add_truth_file("poses.json", b'{"seed": %d}\n' % seed)
+    return folder
