@@ -15,9 +15,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from core.minutia import Minutia, MinutiaType, direction_vector
-from core.templates import (ExtendedDataBlock, Template, ansi_angle_to_radians, TemplateError, TemplateFormat,
+from core.templates import (ExtendedDataBlock, Template, TemplateError, TemplateFormat,
                             TemplateFormatError, TemplateValueError, TruncatedTemplateError, View,
-                            detect_format, ppcm_to_ppi, ppi_to_ppcm, radians_to_ansi_angle,
+                            ansi_angle_to_radians, detect_format, ppcm_to_ppi, ppi_to_ppcm,
+                            radians_to_ansi_angle,
                             radians_to_iso_angle, read_template, save_template,
                             template_from_minutiae, write_ansi, write_iso, write_template)
 from station.cli import main as cli_main
@@ -149,7 +150,8 @@ def test_angle_and_resolution_conversions():
     assert ppi_to_ppcm(500) == 197 and ppi_to_ppcm(569) == 224 and ppi_to_ppcm(1000) == 394
     assert ppcm_to_ppi(197) == pytest.approx(500.38)
     assert radians_to_iso_angle(math.pi / 2) == 64 and radians_to_iso_angle(2 * math.pi - 1e-9) == 0
-    assert radians_to_ansi_angle(math.pi / 2) == 45 and radians_to_ansi_angle(math.radians(359.5)) == 0
+    assert radians_to_ansi_angle(math.pi / 2) == 45
+    assert radians_to_ansi_angle(math.radians(359.5)) == 0
     # ISO angle 64 (90 degrees counter-clockwise as displayed) points up the image: -y
     t = read_template(write_iso(template_from_minutiae(
         [Minutia(10, 20, math.pi / 2)], width=50, height=50)))
@@ -257,8 +259,9 @@ def templates(draw, fmt, max_minutiae=100):
     views = []
     for _ in range(draw(st.integers(1, 4))):
         rows = draw(st.lists(st.tuples(st.integers(0, width - 1), st.integers(0, height - 1),
-                                       st.integers(0, steps - 1), st.sampled_from(list(MinutiaType)),
-                                       st.integers(0, 100)), max_size=max_minutiae))
+                                       st.integers(0, steps - 1),
+                                       st.sampled_from(list(MinutiaType)), st.integers(0, 100)),
+                             max_size=max_minutiae))
         minutiae = [Minutia(float(x), float(y), a * 2 * math.pi / steps, kind, q)
                     for x, y, a, kind, q in rows]
         blocks = draw(st.lists(st.builds(ExtendedDataBlock, st.integers(0, 0xFFFF),
@@ -323,7 +326,7 @@ def test_corrupted_records_raise_only_template_errors(t, writer, data, tolerant)
         pass
 
 
-# --- the command ------------------------------------------------------------------------------------
+# --- the command ---------------------------------------------------------------------------------
 
 @needs_data
 def test_cli_show_prints_header_views_and_minutiae(capsys):
@@ -345,8 +348,10 @@ def test_cli_show_json_and_errors(capsys):
     assert [v["minutiae_count"] for v in doc["views"]] == [27, 22]
     assert doc["views"][0]["minutiae"][0] == {"x": 100.0, "y": 14.0, "angle_deg": 112.0,
                                               "type": "ending", "quality": 90}
-    assert cli_main(["template", "show", str(FORMATS / "truncated" / "101_1_truncate_2_bytes.iso")]) == 1
+    cut = FORMATS / "truncated" / "101_1_truncate_2_bytes.iso"
+    assert cli_main(["template", "show", str(cut)]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("fpstation template: error: template is truncated") and "28 were found" in err
+    assert err.startswith("fpstation template: error: template is truncated")
+    assert "28 were found" in err
     assert cli_main(["template", "show", "--strict", str(ISO_EXAMPLE)]) == 1
     assert "strict mode" in capsys.readouterr().err

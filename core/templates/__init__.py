@@ -16,9 +16,8 @@ from core.templates.ansi378 import (ANSI_ANGLE_UNIT_DEG, SHORT_HEADER_SIZE,
 from core.templates.errors import (TemplateError, TemplateFormatError, TemplateValueError,
                                    TruncatedTemplateError)
 from core.templates.iso19794_2 import (HEADER_SIZE as ISO_HEADER_SIZE, ISO_ANGLE_UNIT_DEG, Decoded,
-                                       _round, check_magic, decode_iso, finish,
-                                       iso_angle_to_radians, radians_to_iso_angle, read_iso,
-                                       write_iso)
+                                       check_magic, decode_iso, finish, iso_angle_to_radians,
+                                       radians_to_iso_angle, read_iso, round_half_up, write_iso)
 from core.templates.model import (ExtendedDataBlock, Template, TemplateFormat, View,
                                   impression_type_name, ppcm_to_ppi, ppi_to_ppcm)
 
@@ -58,9 +57,9 @@ def _decode_best(data: bytes) -> Decoded:
         try:
             decoded = decode(data)
         except TemplateError as exc:
-            declared = getattr(exc, "expected", None) if isinstance(exc, TruncatedTemplateError) \
-                else None
-            distance = abs(declared - len(data)) if declared and declared >= header_size else 1 << 40
+            declared = exc.expected if isinstance(exc, TruncatedTemplateError) else 0
+            plausible = declared >= header_size
+            distance = abs(declared - len(data)) if plausible else 1 << 40
             attempts.append(((2, distance, order), exc))
             continue
         rank = 0 if decoded.end == decoded.declared else 1
@@ -83,7 +82,8 @@ def detect_format(source) -> TemplateFormat:
     return _decode_best(_load(source)).template.format
 
 
-def read_template(source, *, tolerant: bool = True, format: TemplateFormat | None = None) -> Template:
+def read_template(source, *, tolerant: bool = True,
+                  format: TemplateFormat | None = None) -> Template:
     """Read a finger-minutiae record, detecting whether it is ISO 19794-2 or ANSI 378.
 
     Parameters
@@ -186,8 +186,8 @@ def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: i
         if not (-1.0 < x < width and -1.0 < y < height):
             raise TemplateValueError(
                 f"minutia {k} at ({x:.1f}, {y:.1f}) lies outside the {width}x{height} image")
-        x = min(max(_round(x), 0), width - 1)
-        y = min(max(_round(y), 0), height - 1)
+        x = min(max(round_half_up(x), 0), width - 1)
+        y = min(max(round_half_up(y), 0), height - 1)
         placed.append(Minutia(float(x), float(y), quantise(m.direction), m.type, m.quality))
     if len(placed) > 255:
         raise TemplateValueError(f"{len(placed)} minutiae: a view holds at most 255; keep the "

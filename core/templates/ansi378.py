@@ -9,9 +9,9 @@ import struct
 
 from core.minutia import TWO_PI
 from core.templates.errors import TemplateFormatError, TruncatedTemplateError
-from core.templates.iso19794_2 import (MAGIC, VERSION, Cursor, Decoded, _check_range, _round,
-                                       check_lengths, check_magic, decode_views,
-                                       encode_header_fields, encode_views, finish)
+from core.templates.iso19794_2 import (MAGIC, VERSION, Cursor, Decoded, check_lengths, check_magic,
+                                       check_range, decode_views, encode_header_fields,
+                                       encode_views, finish, round_half_up)
 from core.templates.model import Template, TemplateFormat
 
 #: Header size with the 2-byte record length (records up to 65535 bytes).
@@ -29,7 +29,7 @@ def ansi_angle_to_radians(code: int) -> float:
 
 def radians_to_ansi_angle(direction: float) -> int:
     """ANSI angle byte (0-179, units of 2 degrees) nearest to a direction in radians."""
-    return _round(math.degrees(float(direction) % TWO_PI) / 2.0) % 180
+    return round_half_up(math.degrees(float(direction) % TWO_PI) / 2.0) % 180
 
 
 def _angle_from_code(code: int) -> tuple[float, str | None]:
@@ -118,12 +118,14 @@ def write_ansi(template: Template) -> bytes:
     TemplateValueError
         If a field does not fit the format.
     """
-    body = (struct.pack(">HH", _check_range(template.product_owner, 0, 0xFFFF, "CBEFF product owner"),
-                        _check_range(template.product_type, 0, 0xFFFF, "CBEFF product type"))
+    product = struct.pack(">HH",
+                          check_range(template.product_owner, 0, 0xFFFF, "CBEFF product owner"),
+                          check_range(template.product_type, 0, 0xFFFF, "CBEFF product type"))
+    body = (product
             + encode_header_fields(template) + encode_views(template.views, radians_to_ansi_angle))
     total = 10 + len(body)
     if total <= 0xFFFF:
         return MAGIC + VERSION + struct.pack(">H", total) + body
     total += 4
-    _check_range(total, LONG_HEADER_SIZE, 0xFFFFFFFF, "record length")
+    check_range(total, LONG_HEADER_SIZE, 0xFFFFFFFF, "record length")
     return MAGIC + VERSION + struct.pack(">HI", 0, total) + body

@@ -24,19 +24,19 @@ ISO_ANGLE_UNIT_DEG = 360.0 / 256.0
 _TYPE_FROM_CODE = {0: MinutiaType.OTHER, 1: MinutiaType.ENDING, 2: MinutiaType.BIFURCATION}
 
 
-def _round(value: float) -> int:
+def round_half_up(value: float) -> int:
     """Round half up (not to even), so that encoding is a plain nearest-step quantisation."""
     return int(math.floor(value + 0.5))
 
 
 def iso_angle_to_radians(code: int) -> float:
-    """Direction in radians (core.minutia convention) of an ISO angle byte (units of 360/256 deg)."""
+    """Direction in radians (core.minutia convention) of an ISO angle byte (360/256 deg units)."""
     return (int(code) % 256) * TWO_PI / 256.0
 
 
 def radians_to_iso_angle(direction: float) -> int:
     """ISO angle byte (0-255, units of 360/256 degrees) nearest to a direction in radians."""
-    return _round(float(direction) % TWO_PI * 256.0 / TWO_PI) % 256
+    return round_half_up(float(direction) % TWO_PI * 256.0 / TWO_PI) % 256
 
 
 @dataclass
@@ -109,7 +109,8 @@ def check_magic(data: bytes, min_header: int) -> None:
         raise TruncatedTemplateError(min_header, len(data), "the record header")
 
 
-def decode_views(cur: Cursor, n_views: int, angle_from_code: Callable[[int], tuple[float, str | None]],
+def decode_views(cur: Cursor, n_views: int,
+                 angle_from_code: Callable[[int], tuple[float, str | None]],
                  width: int, height: int, issues: list[str]) -> list[View]:
     """Decode ``n_views`` finger views at the cursor (the part both layouts share).
 
@@ -169,12 +170,14 @@ def decode_views(cur: Cursor, n_views: int, angle_from_code: Callable[[int], tup
             issues.append(f"view {i}: {reserved_bits} minutiae have non-zero reserved bits "
                           "above the y coordinate (ignored)")
         if bad_quality:
-            issues.append(f"view {i}: {bad_quality} minutiae have a quality above 100 (read as 100)")
+            issues.append(f"view {i}: {bad_quality} minutiae have a quality above 100 "
+                          "(read as 100)")
         if angle_issue:
             issues.append(f"view {i}: {angle_issue}")
         if outside:
-            issues.append(f"view {i}: {outside} of {count} minutiae lie outside the {width}x{height} "
-                          f"image the header declares (largest x {max_x}, largest y {max_y})")
+            issues.append(f"view {i}: {outside} of {count} minutiae lie outside the "
+                          f"{width}x{height} image the header declares (largest x {max_x}, "
+                          f"largest y {max_y})")
         ext_len = cur.u16(f"the extended-data length of view {i}")
         ext = cur.take(ext_len, f"the {ext_len} bytes of extended data of view {i}")
         blocks, trailer = _decode_extended(ext, i, issues)
@@ -183,14 +186,15 @@ def decode_views(cur: Cursor, n_views: int, angle_from_code: Callable[[int], tup
     return views
 
 
-def _decode_extended(ext: bytes, view: int, issues: list[str]) -> tuple[list[ExtendedDataBlock], bytes]:
+def _decode_extended(ext: bytes, view: int,
+                     issues: list[str]) -> tuple[list[ExtendedDataBlock], bytes]:
     """Split an extended-data area into blocks (type 2 bytes, length 2 bytes incl. header, data)."""
     blocks = []
     pos = 0
     while pos < len(ext):
         if len(ext) - pos < 4:
-            issues.append(f"view {view}: the extended data ends with {len(ext) - pos} bytes that do "
-                          "not form a block (kept raw)")
+            issues.append(f"view {view}: the extended data ends with {len(ext) - pos} bytes "
+                          "that do not form a block (kept raw)")
             return blocks, bytes(ext[pos:])
         type_code, length = struct.unpack_from(">HH", ext, pos)
         if length < 4 or pos + length > len(ext):
@@ -284,7 +288,8 @@ def read_iso(data: bytes, *, tolerant: bool = True) -> Template:
     return finish(decode_iso(data), tolerant)
 
 
-def _check_range(value: int, low: int, high: int, what: str) -> int:
+def check_range(value: int, low: int, high: int, what: str) -> int:
+    """``value`` as int if ``low <= value <= high``, else TemplateValueError naming ``what``."""
     value = int(value)
     if not low <= value <= high:
         raise TemplateValueError(f"{what} is {value}; the format stores {low}-{high}")
@@ -293,15 +298,15 @@ def _check_range(value: int, low: int, high: int, what: str) -> int:
 
 def encode_header_fields(template: Template) -> bytes:
     """Capture equipment, image size, resolution, number of views and reserved byte (12 bytes)."""
-    compliance = _check_range(template.equipment_compliance, 0, 15, "equipment compliance")
-    equipment = _check_range(template.equipment_id, 0, 0x0FFF, "capture equipment id")
+    compliance = check_range(template.equipment_compliance, 0, 15, "equipment compliance")
+    equipment = check_range(template.equipment_id, 0, 0x0FFF, "capture equipment id")
     return struct.pack(
         ">HHHHHBB", (compliance << 12) | equipment,
-        _check_range(template.width, 0, 0xFFFF, "image width"),
-        _check_range(template.height, 0, 0xFFFF, "image height"),
-        _check_range(template.x_resolution, 0, 0xFFFF, "x resolution (pixels/cm)"),
-        _check_range(template.y_resolution, 0, 0xFFFF, "y resolution (pixels/cm)"),
-        _check_range(len(template.views), 0, 255, "number of views"), 0)
+        check_range(template.width, 0, 0xFFFF, "image width"),
+        check_range(template.height, 0, 0xFFFF, "image height"),
+        check_range(template.x_resolution, 0, 0xFFFF, "x resolution (pixels/cm)"),
+        check_range(template.y_resolution, 0, 0xFFFF, "y resolution (pixels/cm)"),
+        check_range(len(template.views), 0, 255, "number of views"), 0)
 
 
 def encode_views(views: list[View], angle_to_code: Callable[[float], int]) -> bytes:
@@ -317,28 +322,28 @@ def encode_views(views: list[View], angle_to_code: Callable[[float], int]) -> by
     out = bytearray()
     for i, view in enumerate(views, 1):
         out += bytes([
-            _check_range(view.finger_position, 0, 255, f"view {i}: finger position"),
-            (_check_range(view.view_number, 0, 15, f"view {i}: view number") << 4)
-            | _check_range(view.impression_type, 0, 15, f"view {i}: impression type"),
-            _check_range(view.finger_quality, 0, 255, f"view {i}: finger quality"),
-            _check_range(len(view.minutiae), 0, 255, f"view {i}: number of minutiae"),
+            check_range(view.finger_position, 0, 255, f"view {i}: finger position"),
+            (check_range(view.view_number, 0, 15, f"view {i}: view number") << 4)
+            | check_range(view.impression_type, 0, 15, f"view {i}: impression type"),
+            check_range(view.finger_quality, 0, 255, f"view {i}: finger quality"),
+            check_range(len(view.minutiae), 0, 255, f"view {i}: number of minutiae"),
         ])
         for k, m in enumerate(view.minutiae, 1):
             if not (math.isfinite(m.x) and math.isfinite(m.y) and math.isfinite(m.direction)):
                 raise TemplateValueError(f"view {i}, minutia {k}: coordinates or direction are not "
                                          f"finite ({m.x}, {m.y}, {m.direction})")
-            x = _check_range(_round(m.x), 0, 0x3FFF, f"view {i}, minutia {k}: x")
-            y = _check_range(_round(m.y), 0, 0x3FFF, f"view {i}, minutia {k}: y")
+            x = check_range(round_half_up(m.x), 0, 0x3FFF, f"view {i}, minutia {k}: x")
+            y = check_range(round_half_up(m.y), 0, 0x3FFF, f"view {i}, minutia {k}: y")
             out += bytes([(int(m.type) << 6) | (x >> 8), x & 0xFF, y >> 8, y & 0xFF,
                           angle_to_code(m.direction), int(m.quality)])
         ext = bytearray()
         for block in view.extended_blocks:
-            _check_range(block.type_code, 0, 0xFFFF, f"view {i}: extended-data type code")
-            length = _check_range(len(block.data) + 4, 4, 0xFFFF,
+            check_range(block.type_code, 0, 0xFFFF, f"view {i}: extended-data type code")
+            length = check_range(len(block.data) + 4, 4, 0xFFFF,
                                   f"view {i}: extended-data block length")
             ext += struct.pack(">HH", block.type_code, length) + block.data
         ext += view.extended_trailer
-        out += struct.pack(">H", _check_range(len(ext), 0, 0xFFFF,
+        out += struct.pack(">H", check_range(len(ext), 0, 0xFFFF,
                                               f"view {i}: extended-data length")) + ext
     return bytes(out)
 
@@ -365,5 +370,5 @@ def write_iso(template: Template) -> bytes:
     """
     body = encode_header_fields(template) + encode_views(template.views, radians_to_iso_angle)
     total = 12 + len(body)
-    _check_range(total, HEADER_SIZE, 0xFFFFFFFF, "record length")
+    check_range(total, HEADER_SIZE, 0xFFFFFFFF, "record length")
     return MAGIC + VERSION + struct.pack(">I", total) + body

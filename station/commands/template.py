@@ -13,8 +13,8 @@ from core.templates import Template, read_template
 
 
 def register(sub) -> None:
-    parser = sub.add_parser("template", help="inspect finger-minutiae templates (ISO 19794-2, ANSI 378)",
-                            description=__doc__)
+    parser = sub.add_parser("template", description=__doc__,
+                            help="inspect finger-minutiae templates (ISO 19794-2, ANSI 378)")
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     show = actions.add_parser("show", help="print a template's header, views and minutiae",
                               description="Print a finger-minutiae record: ISO/IEC 19794-2:2005 or "
