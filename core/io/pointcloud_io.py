@@ -395,7 +395,7 @@ def _parse_ply(data: bytes, name: str):
         fields = _ply_ascii_body(data, offset, elements, vertex, name)
     else:
         fields = _ply_binary_body(data, offset, elements, vertex, endian, name)
-    return _vertex_fields_to_cloud(fields, comments, vertex.count)
+    return _vertex_fields_to_cloud(fields, comments)
 
 
 def _ply_binary_body(data: bytes, offset: int, elements, vertex, endian: str, name: str):
@@ -470,8 +470,8 @@ def _binary_list_element(data: bytes, offset: int, el: _Element, endian: str, na
     smallest = sum(np.dtype(p.count_dtype if p.is_list else p.dtype).itemsize for p in el.props)
     if el.count * smallest > len(data) - offset:
         _binary_truncated(name, el, smallest, len(data) - offset)
-    n_scalar = [p for p in el.props if not p.is_list]
-    offsets = np.empty((el.count, len(n_scalar)), dtype=np.int64) if out is not None else None
+    scalar = [p for p in el.props if not p.is_list]
+    offsets = np.empty((el.count, len(scalar)), dtype=np.int64) if out is not None else None
     steps = []
     for p in el.props:
         if p.is_list:
@@ -500,7 +500,7 @@ def _binary_list_element(data: bytes, offset: int, el: _Element, endian: str, na
                 f"{name}: the PLY body is truncated inside element {el.name!r} record {r} of {el.count}")
     if out is not None:
         buf = np.frombuffer(data, dtype=np.uint8)
-        for k, p in enumerate(n_scalar):
+        for k, p in enumerate(scalar):
             dt1 = np.dtype(endian + p.dtype)
             idx = offsets[:, k, None] + np.arange(dt1.itemsize)
             out[p.name] = np.ascontiguousarray(buf[idx]).view(dt1).reshape(-1).astype(p.dtype)
@@ -632,7 +632,7 @@ def _first_non_numeric(text: str) -> str:
     return "the PLY body could not be parsed as numbers"
 
 
-def _vertex_fields_to_cloud(fields: dict[str, np.ndarray], comments: list[str], n: int):
+def _vertex_fields_to_cloud(fields: dict[str, np.ndarray], comments: list[str]):
     """Split the vertex columns into points, normals and attributes (kept in header order).
 
     ``red green blue`` (all uchar) become one ``colour`` (N, 3) uint8 attribute; properties
