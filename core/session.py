@@ -1,8 +1,6 @@
 """Recorded sessions on disk: the crash-safe SessionWriter, read_session and verify_session.
 
-A session is a folder with a ``session.json`` manifest and the raw captures in standard formats;
-the format is specified in ``docs/formats/session.md`` and its types live in
-:mod:`core.session_manifest`.
+A session is a folder holding session.json and the raw captures (spec: docs/formats/session.md).
 """
 from __future__ import annotations
 

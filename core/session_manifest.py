@@ -1,14 +1,13 @@
-"""The recorded-session manifest: protocol steps, the manifest dataclasses and the session.json codec.
+"""The recorded-session manifest: protocol steps, manifest dataclasses, the session.json codec.
 
-:mod:`core.session` writes and reads session folders with these types; the format is specified in
-``docs/formats/session.md``.
+core/session.py writes and reads session folders with these types (spec: docs/formats/session.md).
 """
 from __future__ import annotations
 
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from enum import Enum
 from typing import Any, Iterable, Mapping
