@@ -511,3 +511,68 @@ def test_mat_v73_says_to_resave_with_v7(tmp_path):
     path.write_bytes(b"\x00\x02IM" * 50)
     with pytest.raises(PointCloudFormatError, match="MATLAB"):
         read_point_cloud(path)
+
+
+# --------------------------------------------------------------------------- parser property test
+
+_TYPES = {"char": "b", "uchar": "B", "short": "h", "ushort": "H", "int": "i", "uint": "I",
+          "float": "f", "double": "d", "int8": "b", "uint16": "H", "float32": "f", "float64": "d"}
+
+
+def _values(draw, code: str, n: int) -> list:
+    if code in "fd":
+        return draw(st.lists(st.floats(allow_nan=False, allow_infinity=False,
+                                       width=32 if code == "f" else 64),
+                             min_size=n, max_size=n))
+    info = np.iinfo(np.dtype(code))
+    return draw(st.lists(st.integers(int(info.min), int(info.max)), min_size=n, max_size=n))
+
+
+@st.composite
+def foreign_plys(draw):
+    """A PLY written independently of the reader (struct / str), with what it must read back."""
+    n = draw(st.integers(1, 8))
+    extra = draw(st.lists(st.sampled_from(["a", "b", "c", "nx", "ny", "nz"]), unique=True, max_size=4))
+    names = draw(st.permutations(["x", "y", "z"] + extra))
+    types = {nm: draw(st.sampled_from(sorted(_TYPES))) for nm in names}
+    columns = {nm: _values(draw, _TYPES[types[nm]], n) for nm in names}
+    n_faces = draw(st.integers(0, 4))
+    faces = [draw(st.lists(st.integers(0, n - 1), max_size=5)) for _ in range(n_faces)]
+    count_type = draw(st.sampled_from(["uchar", "ushort", "uint", "char"]))
+    encoding = draw(st.sampled_from(["ascii", "binary_little_endian", "binary_big_endian"]))
+    header = ["ply", f"format {encoding} 1.0", f"element vertex {n}"]
+    header += [f"property {types[nm]} {nm}" for nm in names]
+    header += [f"element face {n_faces}", f"property list {count_type} int vertex_indices", "end_header"]
+    head = ("\n".join(header) + "\n").encode()
+    if encoding == "ascii":
+        sep = draw(st.sampled_from([" ", "  ", "\t"]))
+        rows = [sep.join(repr(columns[nm][i]) for nm in names) for i in range(n)]
+        rows += [sep.join(map(str, [len(f)] + f)) for f in faces]
+        body = ("\n".join(rows) + "\n").encode()
+    else:
+        e = "<" if encoding == "binary_little_endian" else ">"
+        body = b"".join(struct.pack(e + "".join(_TYPES[types[nm]] for nm in names),
+                                    *[columns[nm][i] for nm in names]) for i in range(n))
+        body += b"".join(struct.pack(f"{e}{_TYPES[count_type]}{len(f)}i", len(f), *f) for f in faces)
+    return head + body, names, types, columns
+
+
+@settings(max_examples=150, deadline=None)
+@given(foreign_plys())
+def test_foreign_ply_property_types_orders_and_encodings(case):
+    data, names, types, columns = case
+    cloud = parse_point_cloud(data, "ply")
+
+    def expect(nm):  # the value the file holds, in the declared type
+        return np.array(columns[nm]).astype(np.dtype(_TYPES[types[nm]]))
+
+    np.testing.assert_array_equal(cloud.points, np.column_stack([expect(c) for c in "xyz"]))
+    has_normals = all(c in names for c in ("nx", "ny", "nz"))
+    assert (cloud.normals is not None) == has_normals
+    if has_normals:
+        np.testing.assert_array_equal(cloud.normals, np.column_stack([expect(c) for c in ("nx", "ny", "nz")]))
+    rest = [nm for nm in names if nm not in "xyz" and not (has_normals and nm in ("nx", "ny", "nz"))]
+    assert list(cloud.attributes) == rest
+    for nm in rest:
+        assert cloud.attributes[nm].dtype == np.dtype(_TYPES[types[nm]])
+        np.testing.assert_array_equal(cloud.attributes[nm], expect(nm))
