@@ -22,6 +22,7 @@ __all__ = [
     "CLASS_FREQUENCIES",
     "RidgeMinutiae",
     "RidgePattern",
+    "draw_pattern_class",
     "generate_ridge_pattern",
     "extract_minutiae",
 ]
@@ -47,16 +48,15 @@ CLASS_FREQUENCIES: dict[PatternClass, float] = {
 }
 
 _N_ORI_BINS = 16          # orientation bins of the Gabor bank (interpolated between neighbours)
-_N_ITER = 14              # Gabor growth iterations
+_N_ITER = 12              # Gabor growth iterations at minutia_density <= 2
 _GROWTH_GAIN = 3.0        # amplification before clipping at each iteration
-_SIGMA_PERIODS = 0.50     # Gabor envelope sigma in ridge periods
+_SIGMA_PERIODS = 0.38     # Gabor envelope sigma in ridge periods at minutia_density = 1
 _MARGIN_MM = 1.5          # growth domain extends this far beyond the output domain
 _BORDER_MM = 0.6          # true minutiae closer than this to the domain border are dropped
 _EXTRACT_PIXEL_MM = 0.05  # minutiae are extracted on a grid at least this fine
-_SEEDS_PER_MM2 = 3.0      # seed density at minutia_density = 1
-_FINAL = "clip"
-_BLUR = 0.15
-_NORM_SIG = 0.5
+_SEEDS_PER_MM2 = 3.0      # density of random +-1 seeds in the initial image
+_BLUR_PERIODS = 0.2       # Gaussian blur (sigma, in periods) of the grown binary-like pattern
+_PROFILE_GAIN = 1.5       # ridges = 0.5 + 0.5 tanh(gain * r), r of unit local amplitude
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,8 +137,9 @@ class RidgePattern:
         col = (u - self.origin_mm[0]) / self.pixel_mm
         row = (w - self.origin_mm[1]) / self.pixel_mm
         h, wd = self.ridges.shape
-        inside = (col >= 0) & (col <= wd - 1) & (row >= 0) & (row <= h - 1)  # NaN -> outside
-        return col, row, inside
+        eps = 1e-6  # pixels: the last pixel centre computed in floating point is inside
+        inside = (col >= -eps) & (col <= wd - 1 + eps) & (row >= -eps) & (row <= h - 1 + eps)  # NaN -> out
+        return np.clip(col, 0, wd - 1), np.clip(row, 0, h - 1), inside
 
     @staticmethod
     def _bilinear(arr: np.ndarray, col: np.ndarray, row: np.ndarray, inside: np.ndarray, outside: float):
@@ -198,14 +199,26 @@ class _Layout:
     period_noise_amp: float
 
 
-def _choose_layout(rng: np.random.Generator, pattern_class: PatternClass | None,
-                   core_mm: tuple[float, float] | None, u_range, w_range) -> _Layout:
+def draw_pattern_class(rng: np.random.Generator | int) -> PatternClass:
+    """Draw a pattern class with its natural frequency (:data:`CLASS_FREQUENCIES`).
+
+    Consumes exactly one uniform number of ``rng``.
+    """
+    gen = _as_rng(rng)
     classes = list(CLASS_FREQUENCIES)
     p = np.array([CLASS_FREQUENCIES[c] for c in classes])
-    draw = rng.random()
-    if pattern_class is None:
-        pattern_class = classes[int(np.searchsorted(np.cumsum(p) / p.sum(), draw))]
-    pattern_class = PatternClass(pattern_class)
+    i = int(np.searchsorted(np.cumsum(p) / p.sum(), gen.random(), side="right"))
+    return classes[min(i, len(classes) - 1)]
+
+
+def _choose_layout(rng: np.random.Generator, pattern_class: PatternClass | None,
+                   core_mm: tuple[float, float] | None, u_range, w_range) -> _Layout:
+    drawn = draw_pattern_class(rng)  # always consumed, so the rest does not depend on the choice
+    try:
+        pattern_class = drawn if pattern_class is None else PatternClass(pattern_class)
+    except ValueError as exc:
+        raise InputError(f"unknown pattern class {pattern_class!r}; use one of "
+                         f"{[c.value for c in PatternClass]}") from exc
     jitter = rng.normal(0.0, 0.5, 2)
     if core_mm is None:
         uc = 0.5 * (u_range[0] + u_range[1]) + jitter[0]
@@ -264,7 +277,19 @@ def _period_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int, 
 # ridge growth
 
 
-def _gabor_bank(periods_px: tuple[float, float]) -> list[list[tuple[np.ndarray, ...]]]:
+def _growth_parameters(minutia_density: float) -> tuple[float, int]:
+    """Gabor envelope sigma (periods) and iteration count for a relative minutia density.
+
+    A less selective (shorter) filter leaves more ridge endings and bifurcations where growth
+    fronts meet; beyond the shortest usable filter, fewer iterations leave more of them.
+    """
+    sigma = float(np.clip(_SIGMA_PERIODS * minutia_density ** -0.4, 0.28, 0.75))
+    excess = max(1.0, minutia_density / 2.0)
+    n_iter = int(np.clip(round(_N_ITER / np.sqrt(excess)), 7, _N_ITER))
+    return sigma, n_iter
+
+
+def _gabor_bank(periods_px: tuple[float, float], sigma_periods: float) -> list[list[tuple[np.ndarray, ...]]]:
     """Separable complex Gabor kernels: bank[j][k] = (ax_re, ay_re, ax_im, ay_im), unit gain.
 
     Isotropic envelope, carrier perpendicular to the ridge orientation k * pi / N: the kernel
@@ -272,7 +297,7 @@ def _gabor_bank(periods_px: tuple[float, float]) -> list[list[tuple[np.ndarray, 
     """
     bank = []
     for p in periods_px:
-        sigma = _SIGMA_PERIODS * p
+        sigma = sigma_periods * p
         half = int(np.ceil(2.5 * sigma))
         x = np.arange(-half, half + 1, dtype=np.float64)
         g = np.exp(-0.5 * (x / sigma) ** 2)
@@ -294,8 +319,8 @@ def _gabor_bank(periods_px: tuple[float, float]) -> list[list[tuple[np.ndarray, 
 
 
 def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
-          periods_px: tuple[float, float], n_iter: int) -> np.ndarray:
-    """Iterated oriented Gabor filtering (SFinGe). Returns the last linear (unclipped) response.
+          periods_px: tuple[float, float], n_iter: int, sigma_periods: float) -> np.ndarray:
+    """Iterated oriented Gabor filtering (SFinGe): filter, amplify, clip to [-1, 1].
 
     Parameters
     ----------
@@ -304,8 +329,13 @@ def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
     t_period : (H, W) in [0, 1], blend between the two period bins.
     periods_px : (short, long) periods of the two bins, pixels.
     n_iter : number of filter-and-clip iterations.
+    sigma_periods : Gabor envelope sigma in periods.
+
+    Returns
+    -------
+    img : (H, W) float32 in [-1, 1], the grown binary-like pattern (+1 on ridges).
     """
-    bank = _gabor_bank(periods_px)
+    bank = _gabor_bank(periods_px, sigma_periods)
     pos = theta * (_N_ORI_BINS / np.pi)
     k0 = np.floor(pos).astype(np.int64) % _N_ORI_BINS
     f = (pos - np.floor(pos)).astype(np.float32)
@@ -318,7 +348,7 @@ def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
         weights.append((idx, wk.ravel()[idx].astype(np.float32), tp.ravel()[idx]))
     img = seed_img.astype(np.float32)
     out = np.empty(img.size, np.float32)
-    for it in range(n_iter + 1):
+    for _ in range(n_iter):
         out[:] = 0.0
         for k in range(_N_ORI_BINS):
             idx, wk, tk = weights[k]
@@ -331,11 +361,8 @@ def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
                      - cv2.sepFilter2D(img, cv2.CV_32F, axi, ayi, borderType=cv2.BORDER_REFLECT))
                 resp.append(r.ravel()[idx])
             out[idx] += wk * (resp[0] + tk * (resp[1] - resp[0]))
-        if it < n_iter:
-            img = np.clip(_GROWTH_GAIN * out, -1.0, 1.0).reshape(img.shape)
-    if _FINAL == "clip":
-        return img
-    return out.reshape(img.shape)
+        img = np.clip(_GROWTH_GAIN * out, -1.0, 1.0).reshape(img.shape)
+    return img
 
 
 def _normalise_amplitude(resp: np.ndarray, period_px: float) -> np.ndarray:
@@ -474,9 +501,10 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     filters (16 orientations interpolated, two periods blended per pixel) tuned to the local
     orientation and period, clipping after each pass. The growth runs on an internal grid of
     pitch ``period_range_mm[0] / 6`` (independent of ``pixel_mm``) that extends 1.5 mm beyond
-    the domain; the final linear response is normalised to unit local amplitude, resampled
-    (bicubic) to the output grid and mapped through ``0.5 + 0.5 tanh(1.25 r) / tanh(1.25)``
-    (clipped), which keeps a smooth, nearly sinusoidal profile.
+    the domain. The grown binary-like pattern is blurred (sigma 0.2 period), normalised to unit
+    local amplitude, resampled (bicubic) to the output grid and mapped through
+    ``0.5 + 0.5 tanh(1.5 r)``: a smooth, nearly sinusoidal profile (about 92 % of its energy in
+    the fundamental band, 1 % at the third harmonic), strictly inside (0, 1).
 
     Parameters
     ----------
@@ -527,8 +555,9 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     # growth grid
     g = pmin / 6.0
     gu0, gw0 = u0 - _MARGIN_MM, w0 - _MARGIN_MM
-    gw_n = int(np.ceil((u0 + (width - 1) * pixel_mm + _MARGIN_MM - gu0) / g)) + 1
-    gh_n = int(np.ceil((w0 + (height - 1) * pixel_mm + _MARGIN_MM - gw0) / g)) + 1
+    # (from the ranges only, so that the pattern does not depend on pixel_mm)
+    gw_n = int(np.ceil((u1 + _MARGIN_MM - gu0) / g)) + 1
+    gh_n = int(np.ceil((w1 + _MARGIN_MM - gw0) / g)) + 1
     gu = gu0 + g * np.arange(gw_n)
     gwv = gw0 + g * np.arange(gh_n)
     GU, GW = np.meshgrid(gu, gwv)
@@ -542,10 +571,10 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     sr = gen.integers(0, gh_n, n_seeds)
     sc = gen.integers(0, gw_n, n_seeds)
     seed_img[sr, sc] = gen.choice(np.array([-1.0, 1.0], np.float32), n_seeds)
-    resp = _grow(seed_img, theta_g, t_g, (pmin / g, pmax / g), _N_ITER)
-    if _FINAL == "clip":
-        resp = cv2.GaussianBlur(resp, (0, 0), _BLUR * pmin / g)
-    r_g = _normalise_amplitude(resp, _NORM_SIG * (pmin + pmax) / g).astype(np.float32)
+    sigma_periods, n_iter = _growth_parameters(minutia_density)
+    grown = _grow(seed_img, theta_g, t_g, (pmin / g, pmax / g), n_iter, sigma_periods)
+    smooth = cv2.GaussianBlur(grown, (0, 0), _BLUR_PERIODS * pmin / g)
+    r_g = _normalise_amplitude(smooth, 0.5 * (pmin + pmax) / g).astype(np.float32)
 
     # output grid
     cols = u0 + pixel_mm * np.arange(width)
@@ -554,8 +583,7 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     mapx = ((U - gu0) / g).astype(np.float32)
     mapy = ((W - gw0) / g).astype(np.float32)
     r_out = cv2.remap(r_g, mapx, mapy, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-    k = 1.25
-    ridges = np.clip(0.5 + 0.5 * np.tanh(k * r_out) / np.tanh(k), 0.0, 1.0).astype(np.float32)
+    ridges = (0.5 + 0.5 * np.tanh(_PROFILE_GAIN * r_out)).astype(np.float32)
     orientation = _orientation_on(layout, U, W, fields_seed).astype(np.float32)
     period = _period_on(layout, U, W, fields_seed, (pmin, pmax), half_width).astype(np.float32)
 
