@@ -573,9 +573,13 @@ plans = st.lists(st.tuples(st.sampled_from(range(1, 11)), st.sampled_from(STEP_N
                  min_size=0, max_size=8)
 
 
+rolls = st.dictionaries(st.sampled_from(range(1, 11)),
+                        st.tuples(st.integers(1, 12), st.booleans(), qualities), max_size=2)
+
+
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(plans, st.sets(st.sampled_from(range(1, 11)), max_size=3), st.integers(0, 10**6))
-def test_property_written_manifest_reads_back_equal(plan, declared, micro):
+@given(plans, st.sets(st.sampled_from(range(1, 11)), max_size=3), st.integers(0, 10**6), rolls)
+def test_property_written_manifest_reads_back_equal(plan, declared, micro, roll_plan):
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "s"
         acked = []
@@ -592,13 +596,25 @@ def test_property_written_manifest_reads_back_equal(plan, declared, micro):
                     pos, step, data, device=device, quality=quality, meta=meta,
                     timestamp=T0 + timedelta(microseconds=micro),
                     retake_of=current[0].id if current else None))
+            for pos, (frames, done, quality) in roll_plan.items():
+                chosen = set(sample_indices(frames)) if frames >= 8 else set()
+                with w.batch():
+                    for i in range(frames):
+                        acked.append(w.add_capture(pos, "contact-roll", png(i), device=SENSOR,
+                                                   sampled=i in chosen, quality=quality))
+                if done and chosen:
+                    w.mark_step(pos, "contact-roll", "done")
             written = w.manifest
         session = read_session(folder)
         assert session.captures(include_retaken=True) == sorted(
             acked, key=lambda c: (c.position, STEP_NAMES.index(c.step)))
         assert session.manifest.fingers == written.fingers
         assert {f.position for f in session.fingers} == \
-            set(declared) | {p for p, *_ in plan}
+            set(declared) | {p for p, *_ in plan} | set(roll_plan)
+        for pos, (frames, done, _) in roll_plan.items():
+            assert len(session.sampled_frames(pos)) == (8 if frames >= 8 else 0)
+            assert session.finger(pos).step("contact-roll").status == \
+                (StepStatus.DONE if done and frames >= 8 else StepStatus.PENDING)
         raw = (folder / MANIFEST_NAME).read_bytes()
         assert SessionManifest.from_json(raw).to_json() == raw
 
