@@ -10,6 +10,7 @@ import hashlib
 import os
 import re
 import shutil
+import signal
 import tempfile
 import time
 from dataclasses import dataclass
@@ -20,6 +21,31 @@ from db.errors import DatabaseError
 
 SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
 CHUNK = 1 << 20
+#: Test hook: ``FPSTATION_TEST_CRASH_AT=N`` SIGKILLs the process at its N-th crash point (the
+#: crash-safety test uses it to stop an import between any two of its durable steps).
+CRASH_ENV = "FPSTATION_TEST_CRASH_AT"
+_crash_count = 0
+
+
+def crash_point(label: str) -> None:
+    """Kill the process here when the crash test asks for it (a no-op otherwise)."""
+    global _crash_count
+    target = os.environ.get(CRASH_ENV)
+    if not target:
+        return
+    _crash_count += 1
+    if _crash_count == int(target):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def crash_points_passed() -> int:
+    """How many crash points this process has passed (the crash test sizes its range with it)."""
+    return _crash_count
+
+
+def reset_crash_points() -> None:
+    global _crash_count
+    _crash_count = 0
 
 
 class BlobStoreError(DatabaseError):
@@ -109,6 +135,7 @@ class BlobStore:
                     digest.update(block)
                     out.write(block)
                     size += len(block)
+                    crash_point("blob half written")
                 out.flush()
                 os.fsync(out.fileno())
             sha = digest.hexdigest()
@@ -121,6 +148,7 @@ class BlobStore:
                 tmp.unlink()
                 return StoredBlob(sha, size, target, False)
             target.parent.mkdir(exist_ok=True)
+            crash_point("blob written, not renamed")
             os.replace(tmp, target)
             _fsync_dir(target.parent)
             return StoredBlob(sha, size, target, True)

@@ -6,7 +6,6 @@ a killed import leaves a resumable session, never a row naming a missing file (d
 from __future__ import annotations
 
 import os
-import signal
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -18,7 +17,7 @@ from core.capture import sha256_bytes
 from core.errors import SessionError
 from core.finger import FingerPosition
 from core.session import MANIFEST_NAME, Session, read_session
-from db.blobstore import BlobStore
+from db.blobstore import BlobStore, crash_point
 from db.engine import Database
 from db.errors import DatabaseError
 from db.models import (Artifact, Blob, CaptureRecord, EnrollmentSession, Finger, PendingBlob,
@@ -29,9 +28,6 @@ MEDIA_TYPES = {".ply": "application/x-ply", ".png": "image/png", ".jpg": "image/
                ".json": "application/json", ".npz": "application/x-npz",
                ".npy": "application/x-npy", ".fmr": "application/x-fmr", ".txt": "text/plain",
                ".csv": "text/csv"}
-#: Test hook: ``FPSTATION_TEST_CRASH_AT=N`` SIGKILLs the process at its N-th crash point.
-CRASH_ENV = "FPSTATION_TEST_CRASH_AT"
-_crash_count = 0
 
 
 class SessionImportError(DatabaseError):
@@ -40,22 +36,6 @@ class SessionImportError(DatabaseError):
 
 class ImportRefusedError(SessionImportError):
     """The session is unusable (bad manifest, missing or corrupted file) or clashes with one stored."""
-
-
-def crash_point(label: str) -> None:
-    """Kill the process here when the crash test asks for it (no-op otherwise)."""
-    global _crash_count
-    target = os.environ.get(CRASH_ENV)
-    if not target:
-        return
-    _crash_count += 1
-    if _crash_count == int(target):
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
-def count_crash_points() -> int:
-    """How many crash points the process has passed (the crash test sizes its range with it)."""
-    return _crash_count
 
 
 def media_type(path: str) -> str:
@@ -205,6 +185,7 @@ def import_session(database: Database, folder: str | os.PathLike, *,
             s.flush()
             s.execute(insert(PendingBlob), [{"session_id": existing.id, "sha256": sha}
                                             for sha in sorted(plan.files)])
+            crash_point("claims inserted, not committed")
             return existing.id, state
 
     session_id, state = _retrying(begin)
