@@ -1,0 +1,744 @@
+"""3D fingerprint visualisation by local surface depth (paper: "3D Fingerprint Visualization", Alg. 1).
+
+Per-point signed local depth from a radius neighbourhood (PCA normal, offset from the centroid),
+then visibility filter, orthographic rasterisation at ``ppi``, hole filling and equalisation.
+
+Conventions
+-----------
+View: the viewer sits at +z and looks along -z (the sensors of :mod:`core.pose`). Pixel
+``(col, row)`` has its centre at ``x = x0 + col * pitch``, ``y = y0 - row * pitch`` (image rows go
+down while y goes up, so the fingertip, +y, is at the top of the image); ``pitch = 25.4 / ppi`` mm.
+
+Sign of the depth (a deliberate departure from Alg. 1, lines 6-8): Algorithm 1 flips ``n`` so
+that ``d = (p - c)^T n >= 0``, which makes every depth non-negative (``|d|``): ridges and valleys
+would both be bright. We orient every normal *consistently outward*, toward the viewer (or along
+the cloud's own normals when it has them), so ``d > 0`` on ridges (the surface bulges outward) and
+``d < 0`` in valleys. After eq. (dn) ridges are bright and valleys dark.
+
+Speed (the "grid" method): the neighbourhood sums (count, sum of x, y, z and of their six
+products) are computed with a disc filter on a fine grid instead of a radius query per point.
+The disc in a plane is the 3D ball only where the plane is tangent to the surface, so points are
+grouped by the direction of their coarse normal (bins of ``bin_deg``); each group is processed in
+a frame rotated so that its normal is +z, where the disc matches the ball within ~1 %. The
+"exact" method (KD-tree radius query, vectorised over chunks) is the definition itself; tests and
+the benchmark check that both agree.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from core.errors import PointCloudError
+from core.image import DEFAULT_PPI, MM_PER_INCH, FingerImage, ImageModality
+from core.pointcloud import PointCloud
+
+#: Default neighbourhood radius (mm), the paper's r.
+DEFAULT_RADIUS_MM = 0.15
+#: Points whose normal is more than this many degrees from the view direction are dropped.
+DEFAULT_MAX_ANGLE_DEG = 85.0
+#: A neighbourhood needs at least this many points (the point included) for a PCA normal.
+MIN_NEIGHBOURS = 4
+#: If fewer than this fraction of points have a full neighbourhood the radius is too small.
+MIN_VALID_FRACTION = 0.5
+
+_VIEW = np.array([0.0, 0.0, 1.0])  # unit vector from the surface toward the viewer
+
+
+# ----------------------------------------------------------------------------------------------
+# Local depth (eqs. def_X, def_c, def_n, def_d, def_dn)
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LocalDepth:
+    """Per-point local surface depth of a cloud (Alg. 1's output, signed).
+
+    Attributes
+    ----------
+    depth : (N,) float64, mm. ``d = (p - c)^T n`` (eq. def_d), > 0 on ridges; 0 where ``valid``
+        is False.
+    normals : (N, 3) float64, unit PCA normals (eq. def_n) oriented outward (toward the viewer).
+    centroids : (N, 3) float64, mm, neighbourhood centroids (eq. def_c).
+    counts : (N,) int64, neighbourhood sizes (the point itself included).
+    valid : (N,) bool, the neighbourhood had at least ``MIN_NEIGHBOURS`` points.
+    radius_mm : float, the radius r used.
+    method : str, "grid" or "exact".
+    """
+
+    depth: np.ndarray
+    normals: np.ndarray
+    centroids: np.ndarray
+    counts: np.ndarray
+    valid: np.ndarray
+    radius_mm: float
+    method: str
+
+    @property
+    def normalised(self) -> np.ndarray:
+        """(N,) float64 in [0, 1]: eq. (def_dn) over the valid points (0.5 for a constant field)."""
+        return normalise_depth(self.depth, self.valid)
+
+    def transformed(self, pose) -> "LocalDepth":
+        """The same depth for the cloud moved by a :class:`core.pose.Pose` (normals rotated,
+        centroids moved; the depth itself is invariant under rigid motions)."""
+        if abs(pose.scale - 1.0) > 1e-12:
+            raise PointCloudError("local depth can be carried through rigid poses only (scale 1)")
+        return LocalDepth(self.depth, pose.apply_to_vectors(self.normals), pose.apply(self.centroids),
+                          self.counts, self.valid, self.radius_mm, self.method)
+
+
+def normalise_depth(depth: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (def_dn): ``(d - d_min) / (d_max - d_min)`` over ``valid``; constant fields give 0.5.
+
+    Parameters
+    ----------
+    depth : (N,) float, mm.
+    valid : (N,) bool or None.
+
+    Returns
+    -------
+    (N,) float64 in [0, 1] (invalid entries 0.5).
+    """
+    d = np.asarray(depth, float)
+    v = np.ones(d.shape, bool) if valid is None else np.asarray(valid, bool)
+    out = np.full(d.shape, 0.5)
+    if not v.any():
+        return out
+    lo, hi = float(d[v].min()), float(d[v].max())
+    if hi - lo <= 1e-12:
+        return out
+    out[v] = (d[v] - lo) / (hi - lo)
+    return out
+
+
+def _validated_points(cloud) -> tuple[np.ndarray, np.ndarray | None]:
+    if isinstance(cloud, PointCloud):
+        pc = cloud
+    else:
+        pc = PointCloud(np.asarray(cloud, float))  # validates shape and finiteness
+    pc.require_points(MIN_NEIGHBOURS, "local surface depth")
+    pc.check_millimetres()
+    return pc.points, pc.normals
+
+
+def local_depth(cloud, radius_mm: float = DEFAULT_RADIUS_MM, *, method: str = "auto",
+                cell_mm: float | None = None, bin_deg: float = 20.0) -> LocalDepth:
+    """Signed local surface depth of every point (Alg. 1, eqs. def_X to def_d).
+
+    Parameters
+    ----------
+    cloud : PointCloud or (N, 3) array, millimetres. Normals, if the cloud has them, fix the
+        outward orientation; otherwise outward is toward the viewer (+z).
+    radius_mm : neighbourhood radius r (mm), the ball ``||x - p|| < r`` of eq. (def_X).
+    method : "grid" (fast, disc filters in normal-aligned frames), "exact" (KD-tree radius query)
+        or "auto" ("grid" unless the cloud is not a height field along z and has no normals).
+    cell_mm : grid pitch of the "grid" method (default ``radius_mm / 4``).
+    bin_deg : angular size of the normal-direction groups of the "grid" method (degrees).
+
+    Returns
+    -------
+    LocalDepth
+
+    Raises
+    ------
+    PointCloudError
+        Empty cloud, too few points, non-finite coordinates, a cloud in metres, or a radius too
+        small for the sampling (most points without a neighbourhood).
+    """
+    points, given_normals = _validated_points(cloud)
+    if not (np.isfinite(radius_mm) and radius_mm > 0):
+        raise PointCloudError(f"the neighbourhood radius must be a positive number of mm, got {radius_mm}")
+    if method not in ("auto", "grid", "exact"):
+        raise PointCloudError(f"unknown local-depth method {method!r}: use 'auto', 'grid' or 'exact'")
+    coarse = _coarse_normals(points, given_normals, radius_mm)
+    if method == "auto":
+        method = "grid" if coarse is not None else "exact"
+    if method == "grid" and coarse is None:
+        raise PointCloudError("the cloud is not a height field seen from +z and has no normals: "
+                              "use method='exact' or give the cloud normals")
+    if method == "grid":
+        count, m, normals = _grid_pca(points, coarse, radius_mm, cell_mm or radius_mm / 4.0, bin_deg)
+    else:
+        count, m, normals = _pca_from_sums(_exact_sums(points, radius_mm))
+    orient = coarse if coarse is not None else np.broadcast_to(_VIEW, points.shape)
+    return _finish_depth(points, count, m, normals, orient, radius_mm, method)
+
+
+def _pca_from_sums(sums: np.ndarray):
+    """Neighbourhood size, centroid offset and PCA normal from neighbourhood sums (eqs. def_c, def_n).
+
+    Parameters
+    ----------
+    sums : (N, 10) float64: count, sum of offsets ``x - p`` (3), sum of their products
+        (xx, xy, xz, yy, yz, zz) over the neighbourhood of each point p (mm, mm^2).
+
+    Returns
+    -------
+    count (N,), ``c - p`` (N, 3) mm, unit normals (N, 3) with arbitrary sign.
+    """
+    count = sums[:, 0]
+    n_safe = np.maximum(count, 1.0)
+    m = sums[:, 1:4] / n_safe[:, None]
+    cxx = sums[:, 4] / n_safe - m[:, 0] * m[:, 0]
+    cxy = sums[:, 5] / n_safe - m[:, 0] * m[:, 1]
+    cxz = sums[:, 6] / n_safe - m[:, 0] * m[:, 2]
+    cyy = sums[:, 7] / n_safe - m[:, 1] * m[:, 1]
+    cyz = sums[:, 8] / n_safe - m[:, 1] * m[:, 2]
+    czz = sums[:, 9] / n_safe - m[:, 2] * m[:, 2]
+    return count, m, smallest_eigenvector(cxx, cxy, cxz, cyy, cyz, czz)
+
+
+def _finish_depth(points, count, m, normals, orient, radius_mm, method) -> LocalDepth:
+    """Orient normals outward, compute ``d = (p - c)^T n`` (eq. def_d), flag thin neighbourhoods."""
+    valid = count >= MIN_NEIGHBOURS - 0.5          # grid counts are area-weighted, not integers
+    flip = np.einsum("ij,ij->i", normals, orient) < 0
+    normals[flip] *= -1.0
+    depth = -np.einsum("ij,ij->i", m, normals)              # (p - c) . n, with m = c - p
+    bad = ~valid
+    if bad.any():
+        depth[bad] = 0.0
+        o = np.asarray(orient, float)[bad]
+        normals[bad] = o / np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-12)
+    frac = float(valid.mean())
+    if frac < MIN_VALID_FRACTION:
+        med = float(np.median(count))
+        raise PointCloudError(
+            f"only {frac:.0%} of the points have {MIN_NEIGHBOURS} or more neighbours within "
+            f"r = {radius_mm} mm (median {med:.0f}): the cloud is too sparse for this radius; "
+            "use a larger radius")
+    return LocalDepth(depth, normals, points + m, np.rint(count).astype(np.int64), valid,
+                      float(radius_mm), method)
+
+
+def smallest_eigenvector(a00, a01, a02, a11, a12, a22) -> np.ndarray:
+    """Unit eigenvectors of the smallest eigenvalue of symmetric 3x3 matrices, vectorised.
+
+    Closed form (trigonometric eigenvalue, then the largest cross product of two rows of
+    ``A - lambda I``); this is the minimiser of eq. (def_n) for a covariance ``A``.
+
+    Parameters
+    ----------
+    a00, a01, a02, a11, a12, a22 : (N,) float64, the upper triangle of each matrix.
+
+    Returns
+    -------
+    (N, 3) float64, unit vectors (sign arbitrary).
+    """
+    q = (a00 + a11 + a22) * (1.0 / 3.0)
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) * (1.0 / 6.0))
+    p = np.maximum(p, 1e-90)
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    half = np.clip(det / (2.0 * p * p * p), -1.0, 1.0)
+    lam = q + 2.0 * p * np.cos(np.arccos(half) * (1.0 / 3.0) + 2.0 * np.pi / 3.0)
+    c0, c1, c2 = a00 - lam, a11 - lam, a22 - lam
+    x1, y1, z1 = a01 * a12 - a02 * c1, a02 * a01 - c0 * a12, c0 * c1 - a01 * a01
+    x2, y2, z2 = a01 * c2 - a02 * a12, a02 * a02 - c0 * c2, c0 * a12 - a01 * a02
+    x3, y3, z3 = c1 * c2 - a12 * a12, a12 * a02 - a01 * c2, a01 * a12 - c1 * a02
+    n1, n2, n3 = x1 * x1 + y1 * y1 + z1 * z1, x2 * x2 + y2 * y2 + z2 * z2, x3 * x3 + y3 * y3 + z3 * z3
+    use2 = n2 > n1
+    x, y, z, nn = (np.where(use2, x2, x1), np.where(use2, y2, y1), np.where(use2, z2, z1),
+                   np.where(use2, n2, n1))
+    use3 = n3 > nn
+    x, y, z, nn = np.where(use3, x3, x), np.where(use3, y3, y), np.where(use3, z3, z), np.where(use3, n3, nn)
+    out = np.stack([x, y, z], axis=1)
+    degenerate = nn <= 1e-300
+    out[degenerate] = _VIEW
+    out /= np.sqrt(np.maximum(nn, 1e-300))[:, None] * (~degenerate)[:, None] + degenerate[:, None]
+    return out
+
+
+def _exact_sums(points: np.ndarray, radius_mm: float, chunk: int = 20000) -> np.ndarray:
+    """Neighbourhood sums over the exact ball (eq. def_X), KD-tree query vectorised per chunk.
+
+    Returns (N, 10): count, sum of offsets ``x - p``, sum of their 6 products.
+    """
+    tree = cKDTree(points)
+    n = len(points)
+    out = np.empty((n, 10))
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        lists = tree.query_ball_point(points[start:stop], radius_mm, return_sorted=False)
+        lens = np.fromiter(map(len, lists), np.int64, count=stop - start)
+        idx = np.fromiter(itertools.chain.from_iterable(lists), np.int64, count=int(lens.sum()))
+        owner = np.repeat(np.arange(start, stop), lens)
+        off = points[idx] - points[owner]
+        prod = np.stack([off[:, 0] * off[:, 0], off[:, 0] * off[:, 1], off[:, 0] * off[:, 2],
+                         off[:, 1] * off[:, 1], off[:, 1] * off[:, 2], off[:, 2] * off[:, 2]], 1)
+        seg = np.concatenate([[0], np.cumsum(lens)[:-1]])
+        out[start:stop, 0] = lens
+        out[start:stop, 1:4] = np.add.reduceat(off, seg, axis=0)
+        out[start:stop, 4:] = np.add.reduceat(prod, seg, axis=0)
+    return out
+
+
+# ---- grid method ---------------------------------------------------------------------------
+
+def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
+    """Smooth outward normals per point for grouping and orientation, or None if unavailable.
+
+    From the cloud's normals when it has them (made unit); otherwise from the gradient of a
+    coarse height map z(x, y) (pitch ``2 r``), which requires the cloud to be a height field seen
+    from +z (a scan in its scanner frame is one). Returns None when it is not.
+    """
+    if given_normals is not None:
+        nrm = np.asarray(given_normals, float)
+        length = np.linalg.norm(nrm, axis=1, keepdims=True)
+        if np.all(np.isfinite(nrm)) and np.all(length > 1e-9):
+            return nrm / length
+    pitch = 2.0 * radius_mm
+    lo = points[:, :2].min(axis=0)
+    ij = np.floor((points[:, :2] - lo) / pitch).astype(np.int64)
+    w, h = ij.max(axis=0) + 1
+    if w * h > 4e7:
+        return None
+    flat = ij[:, 1] * w + ij[:, 0]
+    cnt = np.bincount(flat, minlength=w * h)
+    zmean = np.bincount(flat, weights=points[:, 2], minlength=w * h) / np.maximum(cnt, 1)
+    zmax = np.full(w * h, -np.inf)
+    zmin = np.full(w * h, np.inf)
+    np.maximum.at(zmax, flat, points[:, 2])
+    np.minimum.at(zmin, flat, points[:, 2])
+    occupied = cnt > 0
+    # A height field has, per cell, a z spread of at most pitch * tan(max slope); two layers of a
+    # closed surface (front and back of a finger) are several millimetres apart.
+    spread = (zmax - zmin)[occupied]
+    if np.mean(spread > max(3.0, 40 * pitch)) > 0.01:
+        return None
+    zgrid = _fill_nearest(zmean.reshape(h, w), occupied.reshape(h, w))
+    zgrid = cv2.GaussianBlur(zgrid, (0, 0), 0.7)
+    gy, gx = np.gradient(zgrid, pitch)
+    fx = (points[:, 0] - lo[0]) / pitch - 0.5
+    fy = (points[:, 1] - lo[1]) / pitch - 0.5
+    gxp = _bilinear(gx, fx, fy)
+    gyp = _bilinear(gy, fx, fy)
+    nrm = np.stack([-gxp, -gyp, np.ones_like(gxp)], axis=1)
+    return nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def _fill_nearest(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Fill unknown cells of a 2D array with the value of the nearest known cell."""
+    if known.all():
+        return values.astype(np.float64)
+    from scipy.ndimage import distance_transform_edt
+
+    _, (iy, ix) = distance_transform_edt(~known, return_indices=True)
+    return values[iy, ix].astype(np.float64)
+
+
+def _bilinear(grid: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``grid`` (H, W[, C]) at fractional (col, row) positions, clamped."""
+    h, w = grid.shape[:2]
+    fx = np.clip(fx, 0.0, w - 1.0)
+    fy = np.clip(fy, 0.0, h - 1.0)
+    x0 = np.minimum(fx.astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(fy.astype(np.int64), max(h - 2, 0))
+    ax = fx - x0
+    ay = fy - y0
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    if grid.ndim == 3:
+        ax = ax[:, None]
+        ay = ay[:, None]
+    return ((grid[y0, x0] * (1 - ax) + grid[y0, x1] * ax) * (1 - ay)
+            + (grid[y1, x0] * (1 - ax) + grid[y1, x1] * ax) * ay)
+
+
+def _direction_bins(normals: np.ndarray, bin_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Group unit vectors by direction: rings of polar angle about +z, split in azimuth.
+
+    Returns (bin id per vector (N,), bin centre directions (K, 3)).
+    """
+    step = np.radians(bin_deg)
+    n_rings = int(np.ceil(np.pi / step)) + 1
+    ring_angles = np.linspace(0.0, np.pi, n_rings)
+    counts = np.maximum(1, np.round(2 * np.pi * np.sin(ring_angles) / step)).astype(np.int64)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    polar = np.arccos(np.clip(normals[:, 2], -1.0, 1.0))
+    azim = np.arctan2(normals[:, 1], normals[:, 0]) % (2 * np.pi)
+    ring = np.clip(np.round(polar / (np.pi / (n_rings - 1))).astype(np.int64), 0, n_rings - 1)
+    sector = np.round(azim / (2 * np.pi) * counts[ring]).astype(np.int64) % counts[ring]
+    ids = first[ring] + sector
+    centres = []
+    for k in range(n_rings):
+        phi = np.arange(counts[k]) * 2 * np.pi / counts[k]
+        a = ring_angles[k]
+        centres.append(np.stack([np.sin(a) * np.cos(phi), np.sin(a) * np.sin(phi),
+                                 np.full(counts[k], np.cos(a))], axis=1))
+    return ids, np.concatenate(centres)
+
+
+def _rotation_to_z(n: np.ndarray) -> np.ndarray:
+    """A rotation matrix R with ``R @ n = +z`` (Rodrigues; n unit)."""
+    z = _VIEW
+    v = np.cross(n, z)
+    s = np.linalg.norm(v)
+    c = float(np.dot(n, z))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = v / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * kx + (1 - c) * (kx @ kx)
+
+
+def _disc_kernel(radius_mm: float, cell_mm: float, supersample: int = 8) -> np.ndarray:
+    """Disc filter of radius ``radius_mm`` on cells of ``cell_mm``: each tap is the fraction of its
+    cell inside the disc (area-weighted, so the disc is well represented on coarse cells)."""
+    half = int(np.ceil(radius_mm / cell_mm - 0.5))
+    sub = (np.arange(supersample) + 0.5) / supersample - 0.5
+    ax = (np.arange(-half, half + 1)[:, None] + sub[None, :]).ravel() * cell_mm
+    inside = (ax[None, :] ** 2 + ax[:, None] ** 2) < radius_mm ** 2
+    k = inside.reshape(2 * half + 1, supersample, 2 * half + 1, supersample).mean(axis=(1, 3))
+    return k.astype(np.float64)
+
+
+def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
+    """Neighbourhood sums with disc filters, per normal-direction group in its tangent frame.
+
+    For each group of points whose coarse normals fall in one direction bin: rotate the group and
+    its surroundings (points of adjacent bins within ``r`` of the group in the rotated plane)
+    so the bin direction is +z, accumulate the 10 moment channels on a grid of pitch
+    ``cell_mm``, filter with a disc of radius ``r``, and sample bilinearly at the group's points.
+    The sums are converted to offsets from each point and reduced to a centroid and a PCA normal
+    in the rotated frame (well conditioned there), which are rotated back.
+
+    Returns count (N,), ``c - p`` (N, 3) and unit normals (N, 3), as :func:`_pca_from_sums`.
+    """
+    n = len(points)
+    ids, centres = _direction_bins(coarse, bin_deg)
+    order = np.argsort(ids, kind="stable")
+    sorted_ids = ids[order]
+    present = np.unique(sorted_ids)
+    starts = np.searchsorted(sorted_ids, present, side="left")
+    stops = np.searchsorted(sorted_ids, present, side="right")
+    slot = {int(b): (int(a), int(e)) for b, a, e in zip(present, starts, stops)}
+    cos_adj = np.cos(np.radians(1.6 * bin_deg))
+    kernel = _disc_kernel(radius_mm, cell_mm)
+    counts = np.empty(n)
+    offsets = np.empty((n, 3))
+    normals_out = np.empty((n, 3))
+    for b in present:
+        a, e = slot[int(b)]
+        own = order[a:e]
+        near = [bb for bb in present if centres[bb] @ centres[b] >= cos_adj and bb != b]
+        others = np.concatenate([order[slot[int(bb)][0]:slot[int(bb)][1]] for bb in near]) if near \
+            else np.empty(0, np.int64)
+        rot = _rotation_to_z(centres[b])
+        origin = points[own].mean(axis=0)
+        q_own = (points[own] - origin) @ rot.T
+        lo = q_own[:, :2].min(axis=0) - radius_mm - 2 * cell_mm
+        hi = q_own[:, :2].max(axis=0) + radius_mm + 2 * cell_mm
+        if len(others):
+            q_oth = (points[others] - origin) @ rot.T
+            # keep surroundings facing the same way, inside the dilated occupancy of the group
+            keep = np.all((q_oth[:, :2] >= lo) & (q_oth[:, :2] <= hi), axis=1)
+            q_oth = q_oth[keep]
+        else:
+            q_oth = np.empty((0, 3))
+        w, h = (np.floor((hi - lo) / cell_mm).astype(np.int64) + 1)
+        own_ij = np.floor((q_own[:, :2] - lo) / cell_mm).astype(np.int64)
+        if len(q_oth):
+            oth_ij = np.floor((q_oth[:, :2] - lo) / cell_mm).astype(np.int64)
+            occ = np.zeros((h, w), np.uint8)
+            occ[own_ij[:, 1], own_ij[:, 0]] = 1
+            occ = cv2.dilate(occ, (kernel > 0).astype(np.uint8), borderType=cv2.BORDER_CONSTANT,
+                             borderValue=0)
+            keep = occ[oth_ij[:, 1], oth_ij[:, 0]] > 0
+            q_all = np.concatenate([q_own, q_oth[keep]])
+            ij = np.concatenate([own_ij, oth_ij[keep]])
+        else:
+            q_all, ij = q_own, own_ij
+        flat = ij[:, 1] * w + ij[:, 0]
+        x, y, z = q_all[:, 0], q_all[:, 1], q_all[:, 2]
+        chans = (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)
+        grid = np.empty((h, w, 10))
+        for c, wt in enumerate(chans):
+            grid[:, :, c] = np.bincount(flat, weights=wt, minlength=w * h).reshape(h, w)
+        filt = np.empty_like(grid)
+        for c in range(10):
+            filt[:, :, c] = cv2.filter2D(grid[:, :, c], -1, kernel, borderType=cv2.BORDER_CONSTANT)
+        fx = (q_own[:, 0] - lo[0]) / cell_mm - 0.5
+        fy = (q_own[:, 1] - lo[1]) / cell_mm - 0.5
+        s = _bilinear(filt, fx, fy)                      # sums of q over the disc of each point
+        cnt = s[:, 0]
+        sq = s[:, 1:4]
+        # offsets from the point: sum(x - p) = S1 - cnt p ; sum((x-p)(x-p)^T) = S2 - p S1^T - S1 p^T + cnt p p^T
+        px, py, pz = q_own[:, 0], q_own[:, 1], q_own[:, 2]
+        s1x, s1y, s1z = sq[:, 0], sq[:, 1], sq[:, 2]
+        local = np.empty((len(own), 10))
+        local[:, 0] = cnt
+        local[:, 1] = s1x - cnt * px
+        local[:, 2] = s1y - cnt * py
+        local[:, 3] = s1z - cnt * pz
+        local[:, 4] = s[:, 4] - 2 * px * s1x + cnt * px * px
+        local[:, 5] = s[:, 5] - px * s1y - py * s1x + cnt * px * py
+        local[:, 6] = s[:, 6] - px * s1z - pz * s1x + cnt * px * pz
+        local[:, 7] = s[:, 7] - 2 * py * s1y + cnt * py * py
+        local[:, 8] = s[:, 8] - py * s1z - pz * s1y + cnt * py * pz
+        local[:, 9] = s[:, 9] - 2 * pz * s1z + cnt * pz * pz
+        count, m, normals = _pca_from_sums(local)
+        # back to the cloud frame (q = rot (x - origin), so vectors map back by rot^T)
+        counts[own] = count
+        offsets[own] = m @ rot
+        normals_out[own] = normals @ rot
+    return counts, offsets, normals_out
+
+
+
+# ----------------------------------------------------------------------------------------------
+# Visualisation: visibility, orthographic rasterisation, hole filling, equalisation
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class Visualisation:
+    """The orthographic local-depth image of a cloud and what it was made from.
+
+    Attributes
+    ----------
+    image : FingerImage, modality VISUALISED_3D; uint8 grey (ridges bright), ``mask`` (the
+        finger, holes filled), ``position_map`` (H, W, 3) mm and ``normal_map`` (H, W, 3), NaN
+        outside the mask.
+    grey : (H, W) float64, normalised depth (eq. def_dn) per pixel before equalisation, NaN outside.
+    z_map : (H, W) float64, mm, height of the surface toward the viewer, NaN outside the mask.
+    observed : (H, W) bool, pixels that received at least one visible point (the rest of the
+        mask is interpolated).
+    origin_mm : (2,) float64, (x, y) of the centre of pixel (0, 0); ``x = x0 + col * pitch``,
+        ``y = y0 - row * pitch``.
+    pitch_mm : float, pixel size (25.4 / ppi).
+    visible : (N,) bool, points kept by the visibility filter.
+    depth : LocalDepth of the cloud, in the frame of the image.
+    """
+
+    image: FingerImage
+    grey: np.ndarray
+    z_map: np.ndarray
+    observed: np.ndarray
+    origin_mm: np.ndarray
+    pitch_mm: float
+    visible: np.ndarray
+    depth: LocalDepth = field(repr=False)
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.image.mask
+
+    def pixel_of(self, xy_mm: np.ndarray) -> np.ndarray:
+        """(M, 2) fractional (col, row) pixel coordinates of (M, 2 or 3) points (x, y in mm)."""
+        p = np.asarray(xy_mm, float)
+        return np.stack([(p[:, 0] - self.origin_mm[0]) / self.pitch_mm,
+                         (self.origin_mm[1] - p[:, 1]) / self.pitch_mm], axis=1)
+
+
+def visible_points(normals: np.ndarray, max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG) -> np.ndarray:
+    """Visibility filter: True where the normal is within ``max_angle_deg`` of the direction
+    toward the viewer (+z); i.e. the normal makes at most that angle with the view axis.
+
+    Parameters
+    ----------
+    normals : (N, 3) unit normals, oriented outward.
+
+    Returns
+    -------
+    (N,) bool.
+    """
+    return np.asarray(normals)[:, 2] >= np.cos(np.radians(max_angle_deg))
+
+
+def visualize(cloud, radius_mm: float = DEFAULT_RADIUS_MM, ppi: float = DEFAULT_PPI, *,
+              max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG, equalize: str = "hist",
+              depth: LocalDepth | None = None, method: str = "auto", close_mm: float = 0.3,
+              margin_px: int = 4, zbuffer_mm: float = 1.5) -> Visualisation:
+    """Orthographic local-depth visualisation of a cloud seen from +z (paper Sec. "3D Fingerprint
+    Visualization"; Alg. 1 and the visibility / hole-filling / equalisation steps after it).
+
+    Parameters
+    ----------
+    cloud : PointCloud or (N, 3) array, mm, in the view frame (viewer at +z).
+    radius_mm : neighbourhood radius r for the local depth.
+    ppi : output resolution (pixels per inch); the pixel is ``25.4 / ppi`` mm.
+    max_angle_deg : visibility limit between a point's normal and the view axis (85 degrees).
+    equalize : "hist" (histogram equalisation over the mask, the paper's), "clahe" (OpenCV CLAHE,
+        clip 2.0, 8x8 tiles: more local contrast, less faithful grey levels) or "none".
+    depth : a precomputed LocalDepth of the same points in this frame (e.g. rotated with
+        :meth:`LocalDepth.transformed`); computed when None.
+    method : local-depth method when ``depth`` is None (see :func:`local_depth`).
+    close_mm : gaps in the sampling up to about twice this size are closed in the mask; holes
+        enclosed by the finger are always filled.
+    margin_px : empty border around the finger (pixels).
+    zbuffer_mm : per pixel, only points within this distance of the front-most one are averaged
+        (a closed surface shows only its front).
+
+    Returns
+    -------
+    Visualisation
+
+    Raises
+    ------
+    PointCloudError
+        Bad cloud (see :func:`local_depth`) or no visible point.
+    """
+    if equalize not in ("hist", "clahe", "none"):
+        raise PointCloudError(f"unknown equalisation {equalize!r}: use 'hist', 'clahe' or 'none'")
+    if not (np.isfinite(ppi) and ppi > 0):
+        raise PointCloudError(f"the resolution must be a positive number of pixels per inch, got {ppi}")
+    points, _ = _validated_points(cloud)
+    ld = depth if depth is not None else local_depth(cloud, radius_mm, method=method)
+    if len(ld.depth) != len(points):
+        raise PointCloudError(f"the given depth has {len(ld.depth)} values for {len(points)} points")
+    visible = ld.valid & visible_points(ld.normals, max_angle_deg)
+    if not visible.any():
+        raise PointCloudError(f"no point faces the viewer within {max_angle_deg} degrees: "
+                              "the cloud is seen edge-on or from behind; rotate it")
+    pitch = MM_PER_INCH / ppi
+    grey_pt = normalise_depth(ld.depth, visible)
+    pv = points[visible]
+    x0 = pv[:, 0].min() - margin_px * pitch
+    y0 = pv[:, 1].max() + margin_px * pitch
+    col = np.rint((pv[:, 0] - x0) / pitch).astype(np.int64)
+    row = np.rint((y0 - pv[:, 1]) / pitch).astype(np.int64)
+    w = int(col.max()) + margin_px + 1
+    h = int(row.max()) + margin_px + 1
+    if w * h > 6e7:
+        raise PointCloudError(f"the image would be {w} x {h} pixels: the cloud is {w * pitch:.0f} x "
+                              f"{h * pitch:.0f} mm, far larger than a finger; check its units")
+    flat = row * w + col
+    # z-buffer: keep, per pixel, the points near the front-most one
+    zfront = np.full(w * h, -np.inf)
+    np.maximum.at(zfront, flat, pv[:, 2])
+    front = pv[:, 2] >= zfront[flat] - zbuffer_mm
+    flat = flat[front]
+    cnt = np.bincount(flat, minlength=w * h).astype(np.float64)
+    observed = (cnt > 0).reshape(h, w)
+    chans = [grey_pt[visible][front], pv[front, 0], pv[front, 1], pv[front, 2],
+             *ld.normals[visible][front].T]
+    stack = np.empty((h, w, len(chans)))
+    for c, values in enumerate(chans):
+        stack[:, :, c] = (np.bincount(flat, weights=values, minlength=w * h)
+                          / np.maximum(cnt, 1)).reshape(h, w)
+    mask = finger_mask(observed, close_px=max(1, int(round(close_mm / pitch))))
+    stack = fill_holes(stack, observed, mask)
+    nrm = stack[:, :, 4:7]
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=2, keepdims=True), 1e-12)
+    stack[~mask] = np.nan
+    grey = stack[:, :, 0]
+    pixels = equalize_grey(grey, mask, equalize)
+    image = FingerImage(pixels, ppi=ppi, modality=ImageModality.VISUALISED_3D, mask=mask,
+                        position_map=stack[:, :, 1:4].astype(np.float32),
+                        normal_map=nrm.astype(np.float32))
+    return Visualisation(image, grey, stack[:, :, 3].copy(), observed,
+                         np.array([x0, y0]), pitch, visible, ld)
+
+
+def finger_mask(observed: np.ndarray, close_px: int = 6) -> np.ndarray:
+    """The finger's footprint: observed pixels, closed with a disc of ``close_px`` and with every
+    enclosed hole filled; the largest connected component is kept.
+
+    Parameters
+    ----------
+    observed : (H, W) bool.
+
+    Returns
+    -------
+    (H, W) bool.
+    """
+    from scipy.ndimage import binary_fill_holes
+
+    m = observed.astype(np.uint8)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * close_px + 1, 2 * close_px + 1))
+    # pad so that closing near the border is not clipped
+    pad = close_px + 1
+    mp = cv2.copyMakeBorder(m, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    mp = cv2.morphologyEx(mp, cv2.MORPH_CLOSE, k)[pad:-pad, pad:-pad]
+    filled = binary_fill_holes(mp > 0)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(filled.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return filled
+    biggest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == biggest
+
+
+def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """Fill ``region & ~known`` by linear interpolation (the paper's "interpolation"): piecewise
+    linear over a Delaunay triangulation of the known pixels that border the gaps (exact for
+    linear fields), nearest known value where a gap is not enclosed by them.
+
+    Parameters
+    ----------
+    values : (H, W, C) float64; only entries where ``known`` are used.
+    known, region : (H, W) bool.
+
+    Returns
+    -------
+    (H, W, C) float64: ``values`` where known, interpolated in the rest of ``region``,
+    unchanged elsewhere.
+    """
+    from scipy.interpolate import LinearNDInterpolator
+    from scipy.ndimage import distance_transform_edt
+
+    out = np.array(values, dtype=np.float64, copy=True)
+    have = known & region
+    todo = region & ~have
+    if not todo.any() or not have.any():
+        return out
+    # the known pixels within 2 pixels of a gap carry all the information linear interpolation uses
+    gap = cv2.dilate(todo.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    rim = have & gap
+    ry, rx = np.nonzero(rim)
+    ty, tx = np.nonzero(todo)
+    filled = np.full((len(ty), out.shape[2]), np.nan)
+    if len(ry) >= 3:
+        try:
+            interp = LinearNDInterpolator(np.stack([rx, ry], 1).astype(np.float64), out[ry, rx])
+            filled = interp(np.stack([tx, ty], 1).astype(np.float64))
+        except Exception:  # degenerate rim (collinear): fall back to nearest below
+            pass
+    miss = ~np.all(np.isfinite(filled), axis=1)
+    if miss.any():
+        _, (iy, ix) = distance_transform_edt(~have, return_indices=True)
+        filled[miss] = out[iy[ty[miss], tx[miss]], ix[ty[miss], tx[miss]]]
+    out[ty, tx] = filled
+    return out
+
+
+def equalize_grey(grey: np.ndarray, mask: np.ndarray, how: str = "hist") -> np.ndarray:
+    """Grey levels in [0, 1] to uint8 with contrast enhancement over the mask; 0 outside.
+
+    "hist": histogram equalisation computed from the mask pixels only (the background does not
+    take grey levels); "clahe": OpenCV CLAHE (clip limit 2, 8x8 tiles) with the background set to
+    the mask's median first; "none": linear scaling.
+
+    Parameters
+    ----------
+    grey : (H, W) float, values in [0, 1] inside ``mask``.
+    mask : (H, W) bool.
+
+    Returns
+    -------
+    (H, W) uint8.
+    """
+    g = np.where(mask, np.clip(np.nan_to_num(grey, nan=0.5), 0.0, 1.0), 0.0)
+    q = np.rint(g * 1023).astype(np.int64)
+    out = np.zeros(grey.shape, np.uint8)
+    if not mask.any():
+        return out
+    if how == "none":
+        out[mask] = np.rint(g[mask] * 255).astype(np.uint8)
+        return out
+    if how == "hist":
+        hist = np.bincount(q[mask], minlength=1024).astype(np.float64)
+        cdf = np.cumsum(hist)
+        lo = cdf[hist > 0][0]
+        span = max(cdf[-1] - lo, 1.0)
+        lut = np.clip(np.rint((cdf - lo) / span * 255), 0, 255).astype(np.uint8)
+        out[mask] = lut[q[mask]]
+        return out
+    u8 = np.rint(g * 255).astype(np.uint8)
+    u8[~mask] = int(np.median(u8[mask]))
+    clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
+    res = clahe.apply(u8)
+    out[mask] = res[mask]
+    return out
