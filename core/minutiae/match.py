@@ -1,14 +1,16 @@
-"""Template comparison: the MCC global score by LSS-R relaxation, and correspondences by
-spectral matching (Leordeanu and Hebert, ICCV 2005).
+"""Template comparison: the MCC global score with relaxation (LSA-R or LSS-R), and
+correspondences by spectral matching (Leordeanu and Hebert, ICCV 2005).
 
 Everything is vectorised over cylinder pairs; loops run over relaxation iterations only.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
+from core.errors import InputError
 from core.minutiae.mcc import DEFAULT_MCC, MCCParams, MCCTemplate, _dphi, build_template, \
     local_similarity, psi
 
@@ -23,6 +25,9 @@ class MatchParams:
     n_rel, w_r : relaxation iterations and weight (5, 1/2).
     mu_rho, tau_rho : sigmoids of the pair compatibility rho on distance (5 px at 500 ppi,
         -8/5), direction difference (pi/12, -30) and radial angle (pi/12, -30).
+    consolidation : "lsa-r" (relaxed pairs chosen one-to-one by the Hungarian algorithm, the
+        paper's Local Similarity Assignment, default) or "lss-r" (the n_R top cells of the
+        similarity matrix, Local Similarity Sort).
     spectral_candidates : candidate assignments for spectral matching (top local similarities).
     spectral_min_compat : an assignment joins the spectral solution only when its mean
         compatibility with the pairs already chosen is at least this.
@@ -38,6 +43,7 @@ class MatchParams:
     tau_rho: tuple = (-8.0 / 5.0, -30.0, -30.0)
     spectral_candidates: int = 80
     spectral_min_compat: float = 0.3
+    consolidation: str = "lsa-r"
 
 
 DEFAULT_MATCH = MatchParams()
@@ -49,7 +55,7 @@ class MatchResult:
 
     Attributes
     ----------
-    score : MCC LSS-R global similarity in [0, 1].
+    score : MCC relaxed global similarity in [0, 1] (LSA-R by default, see MatchParams).
     pairs : (K, 2) int indices (into a's and b's minutiae) of the corresponding minutiae found by
         spectral matching, best first.
     weights : (K,) float64 principal-eigenvector weight of each pair.
@@ -94,12 +100,40 @@ def compatibility(a: MCCTemplate, b: MCCTemplate, ia: np.ndarray, ib: np.ndarray
     return rho
 
 
-def lss_r(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
-          q: MatchParams = DEFAULT_MATCH) -> float:
-    """Global score by Local Similarity Sort with Relaxation (LSS-R, section 4.3).
+def initial_pairs(gamma: np.ndarray, consolidation: str = "lsa-r"):
+    """The n_R = min(n_A, n_B) cylinder pairs the relaxation starts from.
 
-    The n_R = min(n_A, n_B) pairs of highest local similarity are relaxed n_rel times with the
-    compatibility rho; the n_P most efficient pairs (relaxed / initial similarity) are averaged.
+    Parameters
+    ----------
+    gamma : (n_A, n_B) local similarity matrix.
+    consolidation : "lsa-r": a one-to-one assignment maximising the total similarity
+        (Hungarian algorithm, the paper's LSA); "lss-r": the n_R largest cells (LSS).
+
+    Returns
+    -------
+    r, c : (K,) int row and column indices (pairs with zero similarity dropped).
+    """
+    na, nb = gamma.shape
+    nr = min(na, nb)
+    if consolidation == "lsa-r":
+        r, c = linear_sum_assignment(gamma, maximize=True)
+    elif consolidation == "lss-r":
+        flat = gamma.ravel()
+        top = np.argpartition(-flat, nr - 1)[:nr] if nr < flat.size else np.arange(flat.size)
+        r, c = np.divmod(top, nb)
+    else:
+        raise InputError(f"unknown consolidation {consolidation!r}; use 'lsa-r' or 'lss-r'")
+    keep = gamma[r, c] > 0
+    return r[keep], c[keep]
+
+
+def relaxed_score(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
+                  q: MatchParams = DEFAULT_MATCH) -> float:
+    """Global score with relaxation (LSS-R / LSA-R, Cappelli et al. 2010, section 4.3).
+
+    The n_R initial pairs (see :func:`initial_pairs`) are relaxed n_rel times with the
+    compatibility rho, lambda_t <- w_R lambda_t + (1 - w_R) sum_k rho(t, k) lambda_k / (n_R - 1)
+    (eq. 24); the n_P pairs of highest efficiency (relaxed / initial similarity) are averaged.
 
     Parameters
     ----------
@@ -112,23 +146,53 @@ def lss_r(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
     na, nb = gamma.shape
     if na == 0 or nb == 0:
         return 0.0
-    nr = min(na, nb)
-    flat = gamma.ravel()
-    top = np.argpartition(-flat, nr - 1)[:nr] if nr < flat.size else np.arange(flat.size)
-    top = top[flat[top] > 0]
-    if top.size == 0:
+    r, c = initial_pairs(gamma, q.consolidation)
+    if r.size == 0:
         return 0.0
-    r, c = np.divmod(top, nb)
-    lam0 = flat[top]
+    lam0 = gamma[r, c]
     rho = compatibility(a, b, a.index[r], b.index[c], q)
     lam = lam0.copy()
-    denom = max(len(top) - 1, 1)
+    denom = max(len(r) - 1, 1)
     for _ in range(q.n_rel):
         lam = q.w_r * lam + (1 - q.w_r) * (rho @ lam) / denom
     eff = lam / lam0
-    npairs = min(n_pairs(na, nb, q), len(top))
+    npairs = min(n_pairs(na, nb, q), len(r))
     best = np.argpartition(-eff, npairs - 1)[:npairs]
     return float(lam[best].mean())
+
+
+def lss_r(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray) -> float:
+    """The LSS-R score of the paper (:func:`relaxed_score` with consolidation "lss-r")."""
+    return relaxed_score(a, b, gamma, replace(DEFAULT_MATCH, consolidation="lss-r"))
+
+
+def lsa_r(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray) -> float:
+    """The LSA-R score of the paper (:func:`relaxed_score` with consolidation "lsa-r")."""
+    return relaxed_score(a, b, gamma, replace(DEFAULT_MATCH, consolidation="lsa-r"))
+
+
+def principal_eigenvector(m: np.ndarray, iterations: int = 50, tol: float = 1e-6) -> np.ndarray:
+    """Principal eigenvector of a symmetric non-negative matrix by power iteration.
+
+    Parameters
+    ----------
+    m : (K, K) symmetric, entries >= 0.
+
+    Returns
+    -------
+    (K,) unit vector with entries >= 0 (Perron vector).
+    """
+    x = np.full(len(m), 1.0 / np.sqrt(max(len(m), 1)))
+    for _ in range(iterations):
+        y = m @ x
+        n = np.linalg.norm(y)
+        if n == 0:
+            return x
+        y /= n
+        if np.abs(y - x).max() < tol:
+            return y
+        x = y
+    return x
 
 
 def spectral_correspondences(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
@@ -159,8 +223,7 @@ def spectral_correspondences(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
     conflict = (r[:, None] == r[None, :]) | (c[:, None] == c[None, :])
     m = np.where(conflict, 0.0, rho)
     m[np.diag_indices(k)] = flat[top]
-    w, v = np.linalg.eigh(m)
-    x = np.abs(v[:, -1])
+    x = principal_eigenvector(m)
     order = np.argsort(-x)
     chosen = []
     blocked = np.zeros(k, bool)
@@ -191,7 +254,7 @@ def match(a, b, ppi_a: float = 500.0, ppi_b: float = 500.0, correspondences: boo
     ta = a if isinstance(a, MCCTemplate) else build_template(a, ppi_a, mcc)
     tb = b if isinstance(b, MCCTemplate) else build_template(b, ppi_b, mcc)
     gamma = local_similarity(ta, tb, mcc)
-    score = lss_r(ta, tb, gamma, q)
+    score = relaxed_score(ta, tb, gamma, q)
     if correspondences:
         pairs, weights = spectral_correspondences(ta, tb, gamma, q)
     else:

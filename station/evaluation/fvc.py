@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 import time
+from dataclasses import replace
 from itertools import combinations
 from pathlib import Path
 
@@ -15,8 +16,8 @@ from core.errors import InputError
 from core.image import ImageModality
 from core.io.image_io import read_image
 from core.minutiae import get_extractor
-from core.minutiae.match import match
-from core.minutiae.mcc import build_template
+from core.minutiae.match import DEFAULT_MATCH, match, relaxed_score
+from core.minutiae.mcc import build_template, local_similarity
 from core.minutiae.metrics import eer, fmr100
 
 NAME = "fvc"
@@ -30,6 +31,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ppi", type=float, default=500.0,
                         help="sensor resolution when the files store none (500; DB2_B: 569)")
     parser.add_argument("--extractor", default="fpstation", help="extractor name (fpstation)")
+    parser.add_argument("--score", choices=["lsa-r", "lss-r"], default="lsa-r",
+                        help="MCC global score: lsa-r (default) or lss-r; figures of the other "
+                             "one are printed under its name")
 
 
 def fvc_files(root: Path) -> dict[int, list[Path]]:
@@ -93,12 +97,17 @@ def run(args, progress) -> dict:
                      f"{np.mean(counts):.0f} minutiae)")
     genuine, impostor, cross = protocol_pairs(groups)
     todo = np.unique(np.concatenate([genuine, cross]), axis=0)
+    q = replace(DEFAULT_MATCH, consolidation=args.score)
+    other = replace(DEFAULT_MATCH, consolidation="lss-r" if args.score == "lsa-r" else "lsa-r")
     scores: dict[tuple[int, int], float] = {}
+    other_scores: dict[tuple[int, int], float] = {}
     match_ms = []
     for k, (a, b) in enumerate(todo):
         t0 = time.perf_counter()
-        scores[(a, b)] = match(templates[a], templates[b], correspondences=False).score
+        scores[(a, b)] = match(templates[a], templates[b], correspondences=False, q=q).score
         match_ms.append(1000 * (time.perf_counter() - t0))
+        gamma = local_similarity(templates[a], templates[b])
+        other_scores[(a, b)] = relaxed_score(templates[a], templates[b], gamma, other)
         if (k + 1) % 500 == 0 or k + 1 == len(todo):
             progress(f"matched {k + 1}/{len(todo)} pairs (mean {np.mean(match_ms):.2f} ms)")
     spectral_ms = []
@@ -106,17 +115,22 @@ def run(args, progress) -> dict:
         t0 = time.perf_counter()
         match(templates[a], templates[b], correspondences=True)
         spectral_ms.append(1000 * (time.perf_counter() - t0))
-    sg = np.array([scores[tuple(p)] for p in genuine])
-    si = np.array([scores[tuple(p)] for p in impostor])
-    sc = np.array([scores[tuple(p)] for p in cross])
+    sg, si, sc = ([scores[tuple(p)] for p in pairs] for pairs in (genuine, impostor, cross))
+    og, oi, oc = ([other_scores[tuple(p)] for p in pairs] for pairs in (genuine, impostor, cross))
     return {
-        "root": str(args.root), "ppi": args.ppi, "extractor": args.extractor,
-        "eer": eer(sg, si), "fmr100": fmr100(sg, si),
-        "eer_cross": eer(sg, sc), "fmr100_cross": fmr100(sg, sc),
+        "root": str(args.root), "ppi": args.ppi, "extractor": args.extractor, "score": args.score,
+        **error_rates(sg, si, sc),
+        other.consolidation: error_rates(og, oi, oc),
         "genuine": int(len(sg)), "impostor": int(len(si)), "impostor_cross": int(len(sc)),
         "extract_ms_mean": float(np.mean(ext_ms)), "template_ms_mean": float(np.mean(tpl_ms)),
         "match_ms_mean": float(np.mean(match_ms)),
         "match_with_pairs_ms_mean": float(np.mean(spectral_ms)),
         "minutiae_mean": float(np.mean(counts)), "empty_templates": int(empty),
-        "genuine_score_mean": float(sg.mean()), "impostor_score_mean": float(sc.mean()),
+        "genuine_score_mean": float(np.mean(sg)), "impostor_score_mean": float(np.mean(sc)),
     }
+
+
+def error_rates(genuine, impostor, cross) -> dict:
+    """EER and FMR100 (fractions) with the FVC impostors and with the cross impostors."""
+    return {"eer": eer(genuine, impostor), "fmr100": fmr100(genuine, impostor),
+            "eer_cross": eer(genuine, cross), "fmr100_cross": fmr100(genuine, cross)}
