@@ -204,3 +204,37 @@ def test_principal_frame_puts_the_long_axis_on_y():
     sd = moved.std(axis=0)
     assert sd[1] > sd[0] > sd[2]
     np.testing.assert_allclose(moved.mean(axis=0), 0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------- command line
+
+def test_unwrap_command_writes_image_sidecar_and_view(tmp_path):
+    from core.io.image_io import read_image
+    from core.io.pointcloud_io import write_ply
+    from station.cli import main
+
+    scan = tmp_path / "scan.ply"
+    write_ply(scan, PointCloud(ridged_cylinder(max_deg=70.0, length=2.0)))
+    out = tmp_path / "finger.png"
+    assert main(["unwrap", str(scan), "--out", str(out), "--view", "--ppi", "500"]) == 0
+    img = read_image(out)
+    assert img.ppi == pytest.approx(500)
+    side = np.load(tmp_path / "finger.npz")
+    assert side["mask"].shape == img.pixels.shape
+    pm = side["position_map"]
+    assert np.all(np.isfinite(pm[side["mask"]]))
+    rad = np.hypot(pm[side["mask"]][:, 0], pm[side["mask"]][:, 2])
+    assert np.percentile(np.abs(rad - R_CYL), 95) < 0.03
+    assert (tmp_path / "finger.view.png").exists() and (tmp_path / "finger.view.npz").exists()
+    assert str(side["modality"][0]) == "unwrapped-3d" and float(side["ppi"][0]) == 500.0
+
+
+def test_unwrap_command_reports_bad_input(tmp_path, capsys):
+    from core.io.pointcloud_io import write_ply
+    from station.cli import main
+
+    scan = tmp_path / "metres.ply"
+    write_ply(scan, PointCloud(ridged_cylinder(max_deg=60.0, length=2.0) / 1000.0))
+    assert main(["unwrap", str(scan), "--out", str(tmp_path / "x.png")]) == 1
+    assert "metres" in capsys.readouterr().err
+    assert main(["unwrap", str(scan), "--out", str(tmp_path / "x.jpg2")]) == 1
