@@ -1,0 +1,756 @@
+"""``fpstation export``: the database as ISO/ANSI templates, 500 ppi PNGs, PLYs and a manifest.
+
+Streaming (one subject in memory at a time) and reproducible (same database, same bytes); the
+layout is docs/formats/export.md. :func:`import_export` reads an export back (round trip).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import hmac
+import json
+import os
+import re
+import secrets
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import selectinload
+
+from core.errors import FpstationError
+from core.finger import FingerPosition
+from core.image import DEFAULT_PPI, FingerImage, ImageModality
+from core.minutia import Minutia
+from core.session import MANIFEST_NAME, SessionManifest, finger_folder_name
+from db.engine import Database
+from db.errors import DatabaseError
+from db.models import (RESULT_FIGURES, Artifact, Blob, CaptureRecord, EnrollmentSession, Finger,
+                       PipelineRun, Result, SessionFile, Subject)
+
+FORMAT_NAME = "fpstation-export"
+FORMAT_VERSION = 1
+MARKER = "export.json"
+PARTS = ("raw", "png", "iso", "ansi", "ply")
+EXPORT_PPI = 500.0
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+ANON_OPERATOR = "anonymized"
+FILE_COLUMNS = ("subject", "session", "finger", "finger_label", "item", "source", "step",
+                "modality", "format", "path", "sha256", "bytes", "minutiae")
+RESULT_COLUMNS = ("subject", "session", "finger", "finger_label", "stage", *RESULT_FIGURES,
+                  "figures", "run_code_version", "run_status", "run_duration_s",
+                  "run_error_message", "created_at")
+_SAFE = re.compile(r"[^A-Za-z0-9._-]+")
+_EXTENSIONS = {"image/png": ".png", "image/jpeg": ".jpg", "image/tiff": ".tif",
+               "application/x-ply": ".ply", "application/json": ".json",
+               "application/x-fmr": ".fmr", "application/x-npz": ".npz"}
+
+
+class ExportError(DatabaseError):
+    """The export cannot be written (bad options, output in the way, unreadable stored file)."""
+
+
+class ExportFormatError(DatabaseError):
+    """A folder is not a readable fpstation export."""
+
+
+@dataclass
+class ExportOptions:
+    """What to export. ``parts`` is a subset of :data:`PARTS`; ``subjects`` pseudonyms or None."""
+
+    out: Path
+    subjects: list[str] | None = None
+    parts: tuple[str, ...] = PARTS
+    anonymize: bool = False
+    #: With --anonymize: a secret that makes the codes reproducible (HMAC of the pseudonym).
+    anonymize_key: str | None = None
+    zip: bool = False
+    extractor: str = "fpstation"
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        unknown = [p for p in self.parts if p not in PARTS]
+        if unknown or not self.parts:
+            raise ExportError(f"unknown export format(s) {unknown or '(none)'}; choose from "
+                              f"{', '.join(PARTS)}")
+        self.parts = tuple(p for p in PARTS if p in self.parts)
+
+
+@dataclass
+class ExportSummary:
+    path: Path
+    subjects: int = 0
+    files: int = 0
+    bytes: int = 0
+    templates: int = 0
+    extracted: int = 0
+    problems: list[str] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------
+# Sinks: a folder or a zip file, both written so that a crash never leaves a complete-looking export.
+# --------------------------------------------------------------------------------------------
+
+class _DirSink:
+    def __init__(self, out: Path):
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise ExportError(f"{out} exists and is not an empty folder; choose a new --out")
+        self.root = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.final = out
+
+    def write(self, name: str, data: bytes) -> None:
+        path = self.root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+
+    def write_file(self, name: str, src: Path) -> None:
+        path = self.root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, path)
+
+    def close(self, marker: bytes) -> None:
+        from core.atomic import atomic_write_bytes
+        atomic_write_bytes(self.root / MARKER, marker)   # last: its presence means complete
+
+    def abort(self) -> None:
+        pass  # a folder without export.json is incomplete (docs/formats/export.md)
+
+
+class _ZipSink:
+    def __init__(self, out: Path):
+        self.final = out if out.suffix.lower() == ".zip" else out.with_name(out.name + ".zip")
+        if self.final.exists():
+            raise ExportError(f"{self.final} exists; choose a new --out")
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.final.name}.", suffix=".tmp",
+                                   dir=self.final.parent)
+        os.close(fd)
+        self.tmp = Path(tmp)
+        self.zf = zipfile.ZipFile(self.tmp, "w", compression=zipfile.ZIP_DEFLATED,
+                                  compresslevel=6, allowZip64=True)
+
+    def _info(self, name: str) -> zipfile.ZipInfo:
+        info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
+        info.compress_type = zipfile.ZIP_DEFLATED
+        info.external_attr = 0o644 << 16
+        info.create_system = 3
+        return info
+
+    def write(self, name: str, data: bytes) -> None:
+        self.zf.writestr(self._info(name), data, compresslevel=6)
+
+    def write_file(self, name: str, src: Path) -> None:
+        info = self._info(name)
+        info.file_size = src.stat().st_size
+        with open(src, "rb") as fh, self.zf.open(info, "w", force_zip64=True) as out:
+            shutil.copyfileobj(fh, out, 1 << 20)
+
+    def close(self, marker: bytes) -> None:
+        self.write(MARKER, marker)
+        self.zf.close()
+        with open(self.tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(self.tmp, self.final)
+
+    def abort(self) -> None:
+        try:
+            self.zf.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------
+
+def _safe(name: str) -> str:
+    cleaned = _SAFE.sub("_", name).strip("._") or "x"
+    return cleaned[:100]
+
+
+def _iso(moment: datetime | None) -> str | None:
+    return moment.isoformat().replace("+00:00", "Z") if moment is not None else None
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, ensure_ascii=False, allow_nan=False,
+                      separators=(",", ":"))
+
+
+def _clean_float(value):
+    if value is None:
+        return None
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
+def _to_500ppi(pixels: np.ndarray, ppi: float) -> tuple[np.ndarray, float]:
+    """Pixels resampled to 500 ppi (deterministic) and the scale factor applied."""
+    if abs(ppi - EXPORT_PPI) < 1e-6:
+        return pixels, 1.0
+    import cv2
+    scale = EXPORT_PPI / ppi
+    h, w = pixels.shape
+    size = (max(1, int(round(w * scale))), max(1, int(round(h * scale))))
+    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    return cv2.resize(pixels, size, interpolation=interp), scale
+
+
+def _pages(path: Path, pages: Iterable[int] | None) -> list[tuple[int | None, np.ndarray, float | None]]:
+    """Grey pixels (and stored ppi) of an image file, or of the given pages of a multi-page TIFF."""
+    from PIL import Image
+    from core.io.image_io import read_image_array
+    if not pages:
+        pixels, ppi = read_image_array(path)
+        return [(None, _grey(pixels), ppi)]
+    out = []
+    with Image.open(path) as im:
+        for page in pages:
+            im.seek(page)
+            dpi = im.info.get("dpi")
+            ppi = float(dpi[0]) if dpi and dpi[0] else None
+            out.append((page, np.asarray(im.convert("L")), ppi))
+    return out
+
+
+def _grey(pixels: np.ndarray) -> np.ndarray:
+    if pixels.ndim == 3:
+        from PIL import Image
+        return np.asarray(Image.fromarray(pixels).convert("L"))
+    return pixels
+
+
+# --------------------------------------------------------------------------------------------
+# Export
+# --------------------------------------------------------------------------------------------
+
+class _Exporter:
+    def __init__(self, database: Database, options: ExportOptions,
+                 progress: Callable[[str], None] | None):
+        self.db = database
+        self.opt = options
+        self.say = progress or (lambda _m: None)
+        self.summary = ExportSummary(options.out)
+        self._extractor = None
+        self._key = (options.anonymize_key or secrets.token_hex(32)).encode()
+        self._codes: set[str] = set()
+
+    # -- subject codes ---------------------------------------------------------------------
+    def code_for(self, subject: Subject) -> str:
+        if not self.opt.anonymize:
+            name = _safe(subject.pseudonym)
+            return name if name == subject.pseudonym else f"{name}-{subject.id}"
+        digest = hmac.new(self._key, subject.pseudonym.encode(), hashlib.sha256).hexdigest()
+        code = f"ANON-{digest[:12].upper()}"
+        while code in self._codes:  # (practically never)
+            digest = hashlib.sha256(digest.encode()).hexdigest()
+            code = f"ANON-{digest[:12].upper()}"
+        self._codes.add(code)
+        return code
+
+    @property
+    def extractor(self):
+        if self._extractor is None:
+            from core.minutiae import get_extractor
+            self._extractor = get_extractor(self.opt.extractor)
+        return self._extractor
+
+    # -- output ------------------------------------------------------------------------------
+    def emit(self, name: str, data: bytes, row: dict) -> dict:
+        self.sink.write(name, data)
+        sha = hashlib.sha256(data).hexdigest()
+        return self._record(name, sha, len(data), row)
+
+    def emit_blob(self, name: str, sha: str, size: int, row: dict) -> dict:
+        self.sink.write_file(name, self.db.blobs.path(sha))
+        return self._record(name, sha, size, row)
+
+    def _record(self, name: str, sha: str, size: int, row: dict) -> dict:
+        self.summary.files += 1
+        self.summary.bytes += size
+        full = {**{c: "" for c in FILE_COLUMNS}, **row, "path": name, "sha256": sha, "bytes": size}
+        self.files_csv.writerow([full[c] if full[c] is not None else "" for c in FILE_COLUMNS])
+        return {"path": name, "sha256": sha, "bytes": size}
+
+    # -- the run -----------------------------------------------------------------------------
+    def run(self) -> ExportSummary:
+        opt = self.opt
+        self.sink = _ZipSink(opt.out) if opt.zip else _DirSink(opt.out)
+        self.summary.path = self.sink.final
+        work = Path(tempfile.mkdtemp(prefix="fpstation-export."))
+        try:
+            with open(work / "manifest.json", "w", encoding="utf-8", newline="\n") as mj, \
+                    open(work / "manifest.csv", "w", encoding="utf-8", newline="") as fc, \
+                    open(work / "results.csv", "w", encoding="utf-8", newline="") as rc:
+                self.files_csv = csv.writer(fc, lineterminator="\n")
+                self.files_csv.writerow(FILE_COLUMNS)
+                self.results_csv = csv.writer(rc, lineterminator="\n")
+                self.results_csv.writerow(RESULT_COLUMNS)
+                header = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION,
+                          "anonymized": opt.anonymize, "parts": list(opt.parts),
+                          "ppi": EXPORT_PPI}
+                head = _canonical(header)[:-1]
+                mj.write(head + ',"subjects":[\n')
+                first = True
+                for subject_id in self._subject_ids():
+                    entry = self.subject(subject_id)
+                    mj.write(("" if first else ",\n") + _canonical(entry))
+                    first = False
+                    self.summary.subjects += 1
+                mj.write("\n]}\n")
+            hashes = {}
+            for name in ("manifest.json", "manifest.csv", "results.csv"):
+                path = work / name
+                hashes[name] = hashlib.sha256(path.read_bytes()).hexdigest()
+                self.sink.write_file(name, path)
+            marker = {**header, "subjects": self.summary.subjects, "files": self.summary.files,
+                      "manifests": hashes}
+            self.sink.close((json.dumps(marker, sort_keys=True, indent=2) + "\n").encode())
+        except BaseException:
+            self.sink.abort()
+            raise
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        return self.summary
+
+    def _subject_ids(self) -> list[int]:
+        with self.db.read_session() as s:
+            stmt = select(Subject.id, Subject.pseudonym).order_by(Subject.pseudonym)
+            rows = s.execute(stmt).all()
+        if self.opt.subjects:
+            wanted = set(self.opt.subjects)
+            found = {p for _, p in rows}
+            missing = sorted(wanted - found)
+            if missing:
+                raise ExportError(f"no subject {', '.join(missing)} in the database; "
+                                  "`fpstation db info` counts the subjects stored")
+            rows = [r for r in rows if r[1] in wanted]
+        return [i for i, _ in rows]
+
+    def subject(self, subject_id: int) -> dict:
+        with self.db.read_session() as s:
+            subject = s.get(Subject, subject_id)
+            code = self.code_for(subject)
+            self.say(f"subject {code}")
+            base = f"subjects/{code}"
+            sessions = s.scalars(select(EnrollmentSession)
+                                 .where(EnrollmentSession.subject_id == subject_id,
+                                        EnrollmentSession.status == "complete")
+                                 .order_by(EnrollmentSession.uid)).all()
+            uid_of = {x.id: x.uid for x in sessions}
+            entry: dict[str, Any] = {
+                "code": code, "consent": subject.consent,
+                "consent_scope": subject.consent_scope, "consent_at": _iso(subject.consent_at),
+                "created_at": _iso(subject.created_at), "sessions": [], "fingers": [],
+                "pipeline_runs": []}
+            if not self.opt.anonymize:
+                entry["pseudonym"] = subject.pseudonym
+            for sess in sessions:
+                entry["sessions"].append(self.session_entry(s, sess, base, code))
+            fingers = s.scalars(select(Finger).where(Finger.subject_id == subject_id)
+                                .order_by(Finger.position)).all()
+            run_ids: set[int] = set()
+            for finger in fingers:
+                entry["fingers"].append(self.finger_entry(s, finger, base, code, uid_of, run_ids))
+            if run_ids:
+                for run in s.scalars(select(PipelineRun).where(PipelineRun.id.in_(run_ids))
+                                     .order_by(PipelineRun.id)):
+                    entry["pipeline_runs"].append({
+                        "run": run.id, "stage": run.stage, "code_version": run.code_version,
+                        "parameters": run.parameters, "started_at": _iso(run.started_at),
+                        "duration_s": _clean_float(run.duration_s), "status": run.status,
+                        "error_message": run.error_message,
+                        "session": uid_of.get(run.session_id),
+                        "finger": (s.get(Finger, run.finger_id).position
+                                   if run.finger_id else None)})
+        return entry
+
+    def session_entry(self, s, sess: EnrollmentSession, base: str, code: str) -> dict:
+        out: dict[str, Any] = {
+            "uid": sess.uid, "station": sess.station,
+            "operator": None if self.opt.anonymize else sess.operator,
+            "started_at": _iso(sess.started_at), "finished_at": _iso(sess.finished_at),
+            "software_version": sess.meta.get("software_version"), "files": []}
+        if "raw" not in self.opt.parts:
+            return out
+        folder = f"{base}/sessions/{_safe(sess.uid)}"
+        out["folder"] = folder
+        files = s.scalars(select(SessionFile).where(SessionFile.session_id == sess.id)
+                          .order_by(SessionFile.path)).all()
+        row = {"subject": code, "session": sess.uid}
+        for f in files:
+            blob = s.get(Blob, f.blob_sha256)
+            if f.role == "manifest" and self.opt.anonymize:
+                manifest = SessionManifest.from_json(self.db.blobs.read_bytes(f.blob_sha256))
+                data = dataclasses.replace(manifest, operator=ANON_OPERATOR,
+                                           subject_pseudonym=code).to_json()
+                rec = self.emit(f"{folder}/{f.path}", data, {**row, "item": "session-manifest",
+                                                             "format": "json"})
+            else:
+                rec = self.emit_blob(f"{folder}/{f.path}", f.blob_sha256, blob.size,
+                                     {**row, "item": f"session-{f.role}",
+                                      "format": Path(f.path).suffix.lstrip(".")})
+            out["files"].append({**rec, "role": f.role, "source_path": f.path})
+        caps = s.execute(select(CaptureRecord.source_path, CaptureRecord.blob_sha256,
+                                CaptureRecord.size, CaptureRecord.source_id, CaptureRecord.step,
+                                CaptureRecord.modality, Finger.position)
+                         .join(Finger, Finger.id == CaptureRecord.finger_id)
+                         .where(CaptureRecord.session_id == sess.id)
+                         .order_by(CaptureRecord.source_path)).all()
+        for path, sha, size, source_id, step, modality, position in caps:
+            self.emit_blob(f"{folder}/{path}", sha, size, {
+                **row, "finger": position, "finger_label": FingerPosition(position).label,
+                "item": "capture", "source": source_id, "step": step, "modality": modality,
+                "format": Path(path).suffix.lstrip(".")})
+        return out
+
+    def finger_entry(self, s, finger: Finger, base: str, code: str, uid_of: dict[int, str],
+                     run_ids: set[int]) -> dict:
+        pos = FingerPosition(finger.position)
+        fdir = f"{base}/fingers/{finger_folder_name(pos) if pos else '00-unknown'}"
+        row = {"subject": code, "finger": int(pos), "finger_label": pos.label}
+        captures = s.scalars(select(CaptureRecord)
+                             .where(CaptureRecord.finger_id == finger.id,
+                                    CaptureRecord.session_id.in_(list(uid_of)))
+                             .order_by(CaptureRecord.session_id, CaptureRecord.id)).all()
+        source_of = {c.id: c.source_id for c in captures}
+        artifacts = s.scalars(select(Artifact).where(Artifact.finger_id == finger.id)
+                              .order_by(Artifact.id)).all()
+        templates_by_capture: dict[int, Artifact] = {}
+        templates_by_artifact: dict[int, Artifact] = {}
+        for art in artifacts:
+            if art.kind == "template":
+                if art.source_capture_id is not None:
+                    templates_by_capture.setdefault(art.source_capture_id, art)
+                elif art.source_artifact_id is not None:
+                    templates_by_artifact.setdefault(art.source_artifact_id, art)
+        entry: dict[str, Any] = {"position": int(pos), "kind": finger.kind, "label": pos.label,
+                                 "captures": [], "images": [], "clouds": [], "artifacts": [],
+                                 "results": []}
+        for c in captures:
+            uid = uid_of[c.session_id]
+            entry["captures"].append({
+                "session": uid, "id": c.source_id, "step": c.step, "modality": c.modality,
+                "frame_index": c.frame_index, "sample_index": c.sample_index,
+                "superseded": c.superseded, "retake_of": source_of.get(c.retake_of_id),
+                "sha256": c.blob_sha256, "bytes": c.size, "media_type": c.media_type,
+                "source_path": c.source_path, "captured_at": _iso(c.captured_at),
+                "device": {"kind": c.device_kind, "model": c.device_model,
+                           "serial": c.device_serial, "firmware": c.device_firmware,
+                           "url": c.device_url},
+                "quality": c.quality})
+            stem = f"{_safe(uid)}_{_safe(c.source_id)}"
+            crow = {**row, "session": uid, "source": c.source_id, "step": c.step,
+                    "modality": c.modality}
+            if c.modality == "contact-frame" and (c.sample_index is not None or (
+                    not c.superseded and c.meta.get("_session", {}).get("sampled_pages"))):
+                pages = c.meta.get("_session", {}).get("sampled_pages") or None
+                for image in self.images_of(c.blob_sha256, pages, None, ImageModality.CONTACT,
+                                            templates_by_capture.get(c.id), fdir, stem, crow,
+                                            impression=0):
+                    entry["images"].append({**image, "session": uid, "capture": c.source_id,
+                                            "sample_index": c.sample_index})
+            if c.modality == "scan-3d" and "ply" in self.opt.parts:
+                rec = self.cloud(c.blob_sha256, c.size, c.media_type, f"{fdir}/clouds/{stem}.ply",
+                                 {**crow, "item": "cloud"})
+                entry["clouds"].append({**rec, "session": uid, "capture": c.source_id})
+        for art in artifacts:
+            if art.pipeline_run_id:
+                run_ids.add(art.pipeline_run_id)
+            stem = f"artifact-{art.id}_{_safe(art.name)}"
+            arow = {**row, "source": f"artifact-{art.id}", "modality": art.subtype}
+            rec: dict[str, Any] = {
+                "artifact": art.id, "kind": art.kind, "subtype": art.subtype, "name": art.name,
+                "sha256": art.blob_sha256, "media_type": art.media_type, "ppi": art.ppi,
+                "meta": art.meta, "created_at": _iso(art.created_at), "run": art.pipeline_run_id,
+                "source_capture": None,
+                "source_artifact": art.source_artifact_id}
+            if "raw" in self.opt.parts:
+                ext = _EXTENSIONS.get(art.media_type, "")
+                blob = s.get(Blob, art.blob_sha256)
+                rec["file"] = self.emit_blob(f"{fdir}/artifacts/{stem}{ext}", art.blob_sha256,
+                                             blob.size, {**arow, "item": f"artifact-{art.kind}",
+                                                         "format": ext.lstrip(".")})["path"]
+            if art.source_capture_id is not None:
+                src = s.get(CaptureRecord, art.source_capture_id)
+                rec["source_capture"] = {"session": uid_of.get(src.session_id), "id": src.source_id}
+            entry["artifacts"].append(rec)
+            if art.kind == "image":
+                try:
+                    modality = ImageModality(art.subtype)
+                except ValueError:
+                    modality = ImageModality.OTHER
+                for image in self.images_of(art.blob_sha256, None, art.ppi, modality,
+                                            templates_by_artifact.get(art.id), fdir, stem, arow,
+                                            impression=0):
+                    entry["images"].append({**image, "artifact": art.id})
+            elif art.kind == "cloud" and "ply" in self.opt.parts:
+                blob = s.get(Blob, art.blob_sha256)
+                cloud = self.cloud(art.blob_sha256, blob.size, art.media_type,
+                                   f"{fdir}/clouds/{stem}.ply", {**arow, "item": "cloud"})
+                entry["clouds"].append({**cloud, "artifact": art.id})
+        results = s.scalars(select(Result).where(Result.finger_id == finger.id)
+                            .options(selectinload(Result.pipeline_run))
+                            .order_by(Result.id)).all()
+        for res in results:
+            if res.pipeline_run_id:
+                run_ids.add(res.pipeline_run_id)
+            figures = {k: _clean_float(getattr(res, k)) for k in RESULT_FIGURES}
+            entry["results"].append({"stage": res.stage, "session": uid_of.get(res.session_id),
+                                     "run": res.pipeline_run_id, **figures,
+                                     "figures": res.figures, "created_at": _iso(res.created_at)})
+            run = res.pipeline_run
+            self.results_csv.writerow([
+                code, uid_of.get(res.session_id, ""), int(pos), pos.label, res.stage,
+                *["" if figures[k] is None else repr(figures[k]) for k in RESULT_FIGURES],
+                _canonical(res.figures), run.code_version if run else "",
+                run.status if run else "", "" if not run or run.duration_s is None
+                else repr(run.duration_s), (run.error_message or "") if run else "",
+                _iso(res.created_at)])
+        return entry
+
+    # -- images, templates, clouds --------------------------------------------------------
+    def images_of(self, sha: str, pages, stored_ppi: float | None, modality: ImageModality,
+                  stored_template: Artifact | None, fdir: str, stem: str, row: dict,
+                  impression: int) -> list[dict]:
+        out = []
+        path = self.db.blobs.path(sha)
+        try:
+            frames = _pages(path, pages)
+        except (FpstationError, OSError, ValueError) as exc:
+            problem = f"{fdir}/{stem}: the stored image {sha} cannot be read ({exc})"
+            self.summary.problems.append(problem)
+            return [{"name": stem, "error": problem}]
+        for page, pixels, file_ppi in frames:
+            ppi = stored_ppi or file_ppi or DEFAULT_PPI
+            name = stem if page is None else f"{stem}_p{page:03d}"
+            pixels500, scale = _to_500ppi(pixels, ppi)
+            h, w = pixels500.shape
+            rec: dict[str, Any] = {"name": name, "width": w, "height": h, "ppi": EXPORT_PPI,
+                                   "source_ppi": ppi}
+            if "png" in self.opt.parts:
+                from core.io.image_io import encode_image
+                rec["png"] = self.emit(f"{fdir}/images/{name}.png",
+                                       encode_image(pixels500, "png", ppi=EXPORT_PPI),
+                                       {**row, "item": "image", "format": "png"})
+            if "iso" in self.opt.parts or "ansi" in self.opt.parts:
+                rec.update(self.templates(pixels500, scale, modality, stored_template, fdir, name,
+                                          row, impression, int(row.get("finger") or 0)))
+            out.append(rec)
+        return out
+
+    def minutiae_for(self, pixels500, scale, modality, stored: Artifact | None) -> tuple[list, str]:
+        if stored is not None and not stored.meta.get("page"):
+            from core.templates import read_template
+            template = read_template(self.db.blobs.read_bytes(stored.blob_sha256))
+            factor = EXPORT_PPI / template.x_ppi if template.x_ppi else scale
+            minutiae = [Minutia(m.x * factor, m.y * factor, m.direction, m.type, m.quality)
+                        for v in template.views[:1] for m in v.minutiae]
+            return minutiae, "stored"
+        result = self.extractor.extract(FingerImage(pixels500, EXPORT_PPI, modality))
+        self.summary.extracted += 1
+        return list(result.minutiae), "extracted"
+
+    def templates(self, pixels500, scale, modality, stored, fdir, name, row, impression,
+                  position) -> dict:
+        from core.templates import TemplateFormat, template_from_minutiae, write_ansi, write_iso
+        h, w = pixels500.shape
+        try:
+            minutiae, origin = self.minutiae_for(pixels500, scale, modality, stored)
+        except FpstationError as exc:
+            problem = f"{fdir}/{name}: no minutiae ({exc})"
+            self.summary.problems.append(problem)
+            return {"minutiae_error": str(exc)}
+        minutiae = [m for m in minutiae if -1.0 < m.x < w and -1.0 < m.y < h]
+        if len(minutiae) > 255:  # a view holds at most 255: keep the best (stable order)
+            order = sorted(range(len(minutiae)), key=lambda i: (-minutiae[i].quality, i))[:255]
+            minutiae = [minutiae[i] for i in sorted(order)]
+        out: dict[str, Any] = {"minutiae": len(minutiae), "minutiae_origin": origin}
+        for part, fmt, writer in (("iso", TemplateFormat.ISO_19794_2_2005, write_iso),
+                                  ("ansi", TemplateFormat.ANSI_378_2004, write_ansi)):
+            if part not in self.opt.parts:
+                continue
+            template = template_from_minutiae(minutiae, width=w, height=h, ppi=EXPORT_PPI,
+                                              finger_position=position,
+                                              impression_type=impression, format=fmt)
+            out[part] = self.emit(f"{fdir}/templates/{name}.{part}.fmr", writer(template),
+                                  {**row, "item": f"template-{part}", "format": part,
+                                   "minutiae": len(minutiae)})
+            self.summary.templates += 1
+        return out
+
+    def cloud(self, sha: str, size: int, media: str, name: str, row: dict) -> dict:
+        if media == "application/x-ply":
+            return self.emit_blob(name, sha, size, {**row, "format": "ply"})
+        from core.io.pointcloud_io import parse_point_cloud, ply_bytes
+        ext = {"model/stl": "stl", "application/x-xyz": "xyz"}.get(media, "ply")
+        cloud = parse_point_cloud(self.db.blobs.read_bytes(sha), ext, name=sha)
+        return self.emit(name, ply_bytes(cloud), {**row, "format": "ply"})
+
+
+def export(database: Database, options: ExportOptions,
+           progress: Callable[[str], None] | None = None) -> ExportSummary:
+    """Write the export described by ``options``; see docs/formats/export.md for the layout.
+
+    Raises
+    ------
+    ExportError
+        The output exists, an option is wrong, or a subject asked for is not stored.
+    """
+    return _Exporter(database, options, progress).run()
+
+
+# --------------------------------------------------------------------------------------------
+# Reading an export back (round trip)
+# --------------------------------------------------------------------------------------------
+
+def read_export_manifest(folder: str | os.PathLike) -> dict:
+    """The export's manifest.json, checked against the hashes in export.json."""
+    folder = Path(folder)
+    try:
+        marker = json.loads((folder / MARKER).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ExportFormatError(f"{folder / MARKER}: cannot be read ({exc}); {folder} is not a "
+                                "complete fpstation export") from exc
+    if marker.get("format") != FORMAT_NAME or marker.get("format_version") != FORMAT_VERSION:
+        raise ExportFormatError(f"{folder / MARKER}: format {marker.get('format')!r} version "
+                                f"{marker.get('format_version')!r} is not {FORMAT_NAME} "
+                                f"{FORMAT_VERSION}")
+    raw = (folder / "manifest.json").read_bytes()
+    expected = marker.get("manifests", {}).get("manifest.json")
+    if hashlib.sha256(raw).hexdigest() != expected:
+        raise ExportFormatError(f"{folder / 'manifest.json'} does not match the sha256 in "
+                                f"{MARKER}; the export was changed or is damaged")
+    return json.loads(raw)
+
+
+def import_export(database: Database, folder: str | os.PathLike,
+                  progress: Callable[[str], None] | None = None) -> dict:
+    """Import an export: its session folders, derived files (artifacts), runs and results.
+
+    Sessions are imported (idempotently) by :func:`db.importer.import_session`; runs, artifacts
+    and results already present (same finger, stage, times, hashes) are not added twice.
+    """
+    from db.importer import import_session, insert_ignore
+    from db.models import utc_now
+    folder = Path(folder)
+    say = progress or (lambda _m: None)
+    manifest = read_export_manifest(folder)
+    if "raw" not in manifest.get("parts", []):
+        raise ExportFormatError(f"{folder}: the export was made without the 'raw' part (no "
+                                "session folders); it cannot be imported")
+    summary = {"sessions": 0, "results": 0, "artifacts": 0}
+    for subj in manifest["subjects"]:
+        uids = []
+        for sess in subj["sessions"]:
+            import_session(database, folder / sess["folder"], progress=say)
+            uids.append(sess["uid"])
+            summary["sessions"] += 1
+        pseudonym = subj.get("pseudonym") or subj["code"]
+        # artifact files first, outside any transaction
+        for f in subj["fingers"]:
+            for art in f["artifacts"]:
+                database.blobs.put_file(folder / art["file"], art["sha256"])
+        with database.session() as s:
+            subject = s.scalar(select(Subject).where(Subject.pseudonym == pseudonym))
+            if subject is None:
+                raise ExportFormatError(f"{folder}: subject {pseudonym} has no session in the export")
+            created = _parse(subj.get("created_at"))
+            if created is not None and created < subject.created_at:
+                subject.created_at = created  # the subject was first enrolled elsewhere
+            if subj.get("consent") is not None and subject.consent is None:
+                subject.consent = subj["consent"]
+                subject.consent_scope = subj.get("consent_scope")
+                subject.consent_at = _parse(subj.get("consent_at"))
+            fingers = {p: fid for fid, p in s.execute(
+                select(Finger.id, Finger.position).where(Finger.subject_id == subject.id))}
+            sessions = {u: i for i, u in s.execute(
+                select(EnrollmentSession.id, EnrollmentSession.uid)
+                .where(EnrollmentSession.uid.in_(uids)))}
+            runs: dict[int, int] = {}
+            for run in subj["pipeline_runs"]:
+                sid = sessions.get(run["session"])
+                started = _parse(run["started_at"])
+                existing = s.scalar(select(PipelineRun.id).where(
+                    PipelineRun.stage == run["stage"], PipelineRun.code_version == run["code_version"],
+                    PipelineRun.started_at == started,
+                    PipelineRun.session_id.is_(None) if sid is None else PipelineRun.session_id == sid))
+                if existing is None:
+                    new = PipelineRun(stage=run["stage"], code_version=run["code_version"],
+                                      parameters=run["parameters"], started_at=started,
+                                      duration_s=run["duration_s"], status=run["status"],
+                                      error_message=run["error_message"], session_id=sid,
+                                      finger_id=fingers.get(run["finger"]))
+                    s.add(new)
+                    s.flush()
+                    existing = new.id
+                runs[run["run"]] = existing
+            for f in subj["fingers"]:
+                fid = fingers.get(f["position"])
+                if fid is None:
+                    raise ExportFormatError(f"{folder}: finger {f['position']} of {pseudonym} has "
+                                            "no capture in the export's sessions")
+                new_ids: dict[int, int] = {}
+                links = []
+                for art in f["artifacts"]:
+                    created = _parse(art["created_at"])
+                    existing = s.scalar(select(Artifact.id).where(
+                        Artifact.finger_id == fid, Artifact.blob_sha256 == art["sha256"],
+                        Artifact.kind == art["kind"], Artifact.name == art["name"],
+                        Artifact.created_at == created))
+                    if existing is None:
+                        size = (folder / art["file"]).stat().st_size
+                        insert_ignore(s, database, Blob.__table__, [{
+                            "sha256": art["sha256"], "size": size, "media_type": art["media_type"],
+                            "created_at": utc_now()}], ["sha256"])
+                        src = art["source_capture"]
+                        cap_id = None
+                        if src:
+                            cap_id = s.scalar(select(CaptureRecord.id).where(
+                                CaptureRecord.session_id == sessions.get(src["session"]),
+                                CaptureRecord.source_id == src["id"]))
+                        new = Artifact(finger_id=fid, kind=art["kind"], subtype=art["subtype"],
+                                       name=art["name"], blob_sha256=art["sha256"],
+                                       media_type=art["media_type"], ppi=art["ppi"],
+                                       meta=art["meta"], created_at=created,
+                                       pipeline_run_id=runs.get(art["run"]),
+                                       source_capture_id=cap_id)
+                        s.add(new)
+                        s.flush()
+                        existing = new.id
+                        summary["artifacts"] += 1
+                        if art["source_artifact"] is not None:
+                            links.append((new, art["source_artifact"]))
+                    new_ids[art["artifact"]] = existing
+                for new, old_source in links:
+                    new.source_artifact_id = new_ids.get(old_source)
+                for res in f["results"]:
+                    created = _parse(res["created_at"])
+                    sid = sessions.get(res["session"])
+                    existing = s.scalar(select(Result.id).where(
+                        Result.finger_id == fid, Result.stage == res["stage"],
+                        Result.created_at == created))
+                    if existing is not None:
+                        continue
+                    s.add(Result(finger_id=fid, session_id=sid, stage=res["stage"],
+                                 pipeline_run_id=runs.get(res["run"]), figures=res["figures"],
+                                 created_at=created, **{k: res[k] for k in RESULT_FIGURES}))
+                    summary["results"] += 1
+    say(f"{folder}: {summary['sessions']} sessions, {summary['artifacts']} new artifacts, "
+        f"{summary['results']} new results")
+    return summary
+
+
+def _parse(text: str | None) -> datetime | None:
+    if text is None:
+        return None
+    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+

@@ -1,0 +1,61 @@
+"""``fpstation export --out DIR``: templates (ISO/ANSI), 500 ppi PNGs, PLYs and a manifest per finger.
+
+Streaming and reproducible; ``--anonymize`` replaces pseudonyms by codes and drops operators.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from station.commands.db import add_database_arguments
+
+
+def register(sub) -> None:
+    from db.export import PARTS
+    parser = sub.add_parser("export", help="export the database for an AFIS or for research "
+                                           "(docs/formats/export.md)", description=__doc__)
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="new (or empty) output folder; with --zip, the zip file DIR.zip")
+    parser.add_argument("--subject", action="append", metavar="PSEUDONYM", default=None,
+                        help="export only this subject (repeat, or comma-separate); default all")
+    parser.add_argument("--format", default=",".join(PARTS), metavar="PARTS",
+                        help=f"comma-separated parts to write, from {', '.join(PARTS)} "
+                             "(default all; 'raw' = the recorded session folders, needed to "
+                             "re-import the export)")
+    parser.add_argument("--anonymize", action="store_true",
+                        help="replace pseudonyms with random codes and drop operator names")
+    parser.add_argument("--anonymize-key", metavar="SECRET", default=None,
+                        help="with --anonymize: derive the codes from this secret (same secret, "
+                             "same codes) instead of at random")
+    parser.add_argument("--zip", action="store_true", help="write one zip file instead of a folder")
+    add_database_arguments(parser)
+    parser.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from db.engine import connect
+    from db.export import ExportOptions, export
+    from station.errors import UsageError
+
+    if args.anonymize_key and not args.anonymize:
+        raise UsageError("--anonymize-key needs --anonymize")
+    subjects = None
+    if args.subject:
+        subjects = [p.strip() for item in args.subject for p in item.split(",") if p.strip()]
+    parts = tuple(p.strip() for p in args.format.split(",") if p.strip())
+    options = ExportOptions(out=args.out, subjects=subjects, parts=parts, anonymize=args.anonymize,
+                            anonymize_key=args.anonymize_key, zip=args.zip)
+
+    def say(msg: str) -> None:
+        if not args.quiet:
+            print(f"[export] {msg}", file=sys.stderr, flush=True)
+
+    with connect(args.db, args.data_dir) as database:
+        summary = export(database, options, progress=say)
+    for problem in summary.problems:
+        print(f"[export] warning: {problem}", file=sys.stderr)
+    print(f"{summary.path}: {summary.subjects} subjects, {summary.files} files "
+          f"({summary.bytes} bytes), {summary.templates} templates "
+          f"({summary.extracted} images had their minutiae extracted)")
+    return 0
