@@ -25,13 +25,13 @@ def smooth_random_field(rng: np.random.Generator, u: np.ndarray, w: np.ndarray, 
     Parameters
     ----------
     rng : random generator (consumed: always draws ``4 * n_waves`` numbers).
-    u, w : arrays of one shape, coordinates in mm.
+    u, w : broadcastable arrays, coordinates in mm (a row of u and a column of w is fastest).
     n_waves : number of plane waves.
     wavelength_mm : (min, max) wavelength of the waves in mm.
 
     Returns
     -------
-    field : float64 array of the shape of ``u``, RMS about 1.
+    field : float64 array of the broadcast shape, RMS about 1.
     """
     lam = rng.uniform(wavelength_mm[0], wavelength_mm[1], n_waves)
     ang = rng.uniform(0.0, np.pi, n_waves)
@@ -39,10 +39,13 @@ def smooth_random_field(rng: np.random.Generator, u: np.ndarray, w: np.ndarray, 
     amp = rng.normal(0.0, 1.0, n_waves)
     amp = amp / np.sqrt(np.sum(amp ** 2) / 2.0 + 1e-12)
     k = 2.0 * np.pi / lam
-    out = np.zeros(np.broadcast(u, w).shape)
-    for i in range(n_waves):  # a handful of waves, each vectorised over the grid
-        out += amp[i] * np.cos(k[i] * (np.cos(ang[i]) * u + np.sin(ang[i]) * w) + phase[i])
-    return out
+    u = np.asarray(u, float)
+    w = np.asarray(w, float)
+    out = np.zeros(np.broadcast(u, w).shape, complex)
+    for i in range(n_waves):  # a handful of waves; separable when u is a row and w a column
+        out += (amp[i] * np.exp(1j * phase[i])) * (np.exp(1j * k[i] * np.cos(ang[i]) * u)
+                                                   * np.exp(1j * k[i] * np.sin(ang[i]) * w))
+    return out.real
 
 
 def zero_pole_orientation(u: np.ndarray, w: np.ndarray, cores, deltas) -> np.ndarray:

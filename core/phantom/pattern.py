@@ -55,6 +55,10 @@ _MARGIN_MM = 1.5          # growth domain extends this far beyond the output dom
 _BORDER_MM = 0.6          # true minutiae closer than this to the domain border are dropped
 _EXTRACT_PIXEL_MM = 0.05  # minutiae are extracted on a grid at least this fine
 _SEEDS_PER_MM2 = 3.0      # density of random +-1 seeds in the initial image
+_HEAL_SIGMA_PERIODS = 0.6  # Gabor sigma (periods) used to regrow the discs around spurious pairs
+_HEAL_RADIUS_PERIODS = 0.6  # disc radius beyond half the pair's distance, in periods
+_HEAL_ITER = 5
+_HEAL_ROUNDS = 1
 _BLUR_PERIODS = 0.2       # Gaussian blur (sigma, in periods) of the grown binary-like pattern
 _PROFILE_GAIN = 1.5       # ridges = 0.5 + 0.5 tanh(gain * r), r of unit local amplitude
 
@@ -239,29 +243,34 @@ def _choose_layout(rng: np.random.Generator, pattern_class: PatternClass | None,
         # the image) has its delta on the right (+u)
         side = 1.0 if pattern_class == PatternClass.LEFT_LOOP else -1.0
         cores = ((uc, wc),)
-        deltas = ((uc + side * (4.5 + 3.0 * r[1]), wc + 5.0 + 3.0 * r[2]),)
+        deltas = ((uc + side * (4.0 + 3.0 * r[1]), wc + 4.5 + 3.0 * r[2]),)
     else:  # whorl: two cores close together, a delta on each side below
         a = np.pi * (0.25 + 0.5 * r[3])
-        s = 0.5 + 0.7 * r[4]
+        s = 0.4 + 1.2 * r[4] ** 2  # half the core separation: spirals (close) to plain whorls
         cores = ((uc + s * np.cos(a), wc - s * np.sin(a)), (uc - s * np.cos(a), wc + s * np.sin(a)))
         deltas = ((uc - 5.0 - 2.5 * r[1], wc + 5.0 + 2.5 * r[2]),
                   (uc + 5.0 + 2.5 * r[5], wc + 5.0 + 2.5 * r[2] + 1.5 * (r[1] - 0.5)))
-    tip_curvature = 0.35 + 0.4 * rng.random()
-    perturbation_rad = 0.10 + 0.08 * rng.random()
+    tip_curvature = 0.25 + 0.35 * rng.random()
+    perturbation_rad = 0.12 + 0.10 * rng.random()
     return _Layout(pattern_class, (uc, wc), cores, deltas, arch_height, tip_curvature,
                    perturbation_rad, 0.12)
 
 
 def _orientation_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int) -> np.ndarray:
+    """(len(w), len(u)) ridge orientation on the grid of axes u (columns) and w (rows), mm."""
+    u, w = np.asarray(u, float)[None, :], np.asarray(w, float)[:, None]
     pert = smooth_random_field(np.random.default_rng(fields_seed), u, w)
-    return orientation_field(u, w, cores=layout.cores, deltas=layout.deltas, centre_mm=layout.centre,
-                             arch_height=layout.arch_height, tip_curvature=layout.tip_curvature,
-                             perturbation=pert, perturbation_rad=layout.perturbation_rad)
+    theta = orientation_field(u, w, cores=layout.cores, deltas=layout.deltas, centre_mm=layout.centre,
+                              arch_height=layout.arch_height, tip_curvature=layout.tip_curvature,
+                              perturbation=pert, perturbation_rad=layout.perturbation_rad)
+    return np.ascontiguousarray(np.broadcast_to(theta, (w.shape[0], u.shape[1])))
 
 
 def _period_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int, period_range_mm,
                half_width_mm: float) -> np.ndarray:
-    """Local ridge period (mm): larger toward the base and at the sides, plus smooth noise."""
+    """(len(w), len(u)) local ridge period (mm) on the grid of axes u, w: larger toward the base
+    and at the sides, plus smooth noise."""
+    u, w = np.asarray(u, float)[None, :], np.asarray(w, float)[:, None]
     pmin, pmax = period_range_mm
     uc, wc = layout.centre
     noise = smooth_random_field(np.random.default_rng(fields_seed + 1), u, w, n_waves=6,
@@ -270,7 +279,7 @@ def _period_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int, 
          + 0.28 * np.minimum(((u - uc) / half_width_mm) ** 2, 1.0)
          + layout.period_noise_amp * noise)
     t = 0.05 + 0.9 * np.clip(t, 0.0, 1.0)
-    return pmin + (pmax - pmin) * t
+    return np.ascontiguousarray(np.broadcast_to(pmin + (pmax - pmin) * t, (w.shape[0], u.shape[1])))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -318,8 +327,8 @@ def _gabor_bank(periods_px: tuple[float, float], sigma_periods: float) -> list[l
     return bank
 
 
-def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
-          periods_px: tuple[float, float], n_iter: int, sigma_periods: float) -> np.ndarray:
+def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray, bank, n_iter: int,
+          update: np.ndarray | None = None) -> np.ndarray:
     """Iterated oriented Gabor filtering (SFinGe): filter, amplify, clip to [-1, 1].
 
     Parameters
@@ -327,29 +336,31 @@ def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
     seed_img : (H, W) float32 initial image.
     theta : (H, W) ridge orientation in [0, pi).
     t_period : (H, W) in [0, 1], blend between the two period bins.
-    periods_px : (short, long) periods of the two bins, pixels.
+    bank : :func:`_gabor_bank` of the two period bins (short, long).
     n_iter : number of filter-and-clip iterations.
-    sigma_periods : Gabor envelope sigma in periods.
+    update : optional (H, W) bool; only these pixels change (the others are boundary values).
 
     Returns
     -------
     img : (H, W) float32 in [-1, 1], the grown binary-like pattern (+1 on ridges).
     """
-    bank = _gabor_bank(periods_px, sigma_periods)
     pos = theta * (_N_ORI_BINS / np.pi)
     k0 = np.floor(pos).astype(np.int64) % _N_ORI_BINS
     f = (pos - np.floor(pos)).astype(np.float32)
     k1 = (k0 + 1) % _N_ORI_BINS
     tp = t_period.astype(np.float32)
+    sel = np.ones(theta.shape, bool) if update is None else np.asarray(update, bool)
     weights = []
-    for k in range(_N_ORI_BINS):  # per-bin weight maps, sparse: keep index lists
+    for k in range(_N_ORI_BINS):  # per-bin weights of the pixels to update, as index lists
         wk = np.where(k0 == k, 1.0 - f, 0.0) + np.where(k1 == k, f, 0.0)
-        idx = np.flatnonzero(wk > 0)
+        idx = np.flatnonzero((wk > 0) & sel)
         weights.append((idx, wk.ravel()[idx].astype(np.float32), tp.ravel()[idx]))
-    img = seed_img.astype(np.float32)
-    out = np.empty(img.size, np.float32)
+    img = np.array(seed_img, dtype=np.float32)
+    flat = img.reshape(-1)
+    upd = np.flatnonzero(sel)
+    out = np.zeros(img.size, np.float32)
     for _ in range(n_iter):
-        out[:] = 0.0
+        out[upd] = 0.0
         for k in range(_N_ORI_BINS):
             idx, wk, tk = weights[k]
             if idx.size == 0:
@@ -361,8 +372,69 @@ def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray,
                      - cv2.sepFilter2D(img, cv2.CV_32F, axi, ayi, borderType=cv2.BORDER_REFLECT))
                 resp.append(r.ravel()[idx])
             out[idx] += wk * (resp[0] + tk * (resp[1] - resp[0]))
-        img = np.clip(_GROWTH_GAIN * out, -1.0, 1.0).reshape(img.shape)
+        flat[upd] = np.clip(_GROWTH_GAIN * out[upd], -1.0, 1.0)
     return img
+
+
+def _heal(grown: np.ndarray, theta: np.ndarray, t_period: np.ndarray, periods_px: tuple[float, float],
+          col: np.ndarray, row: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Regrow discs of a grown pattern from their surroundings (selective Gabor filter).
+
+    Parameters
+    ----------
+    grown : (H, W) float32 grown pattern in [-1, 1] (not modified).
+    theta, t_period : (H, W) orientation and period blend of the growth grid.
+    periods_px : (short, long) periods, pixels of the growth grid.
+    col, row, radius : (P,) disc centres and radii, pixels of the growth grid.
+
+    Returns
+    -------
+    healed : (H, W) float32 copy of ``grown`` with each disc regrown.
+    """
+    bank = _gabor_bank(periods_px, _HEAL_SIGMA_PERIODS)
+    half = max(len(bank[0][0][0]), len(bank[1][0][0])) // 2
+    out = grown.copy()
+    h, w = grown.shape
+    for c, r, rad in zip(col, row, radius):  # one small crop per spurious pair
+        m = int(np.ceil(rad)) + 2 * half + 1
+        r0, r1 = max(0, int(r) - m), min(h, int(r) + m + 1)
+        c0, c1 = max(0, int(c) - m), min(w, int(c) + m + 1)
+        yy, xx = np.mgrid[r0:r1, c0:c1]
+        disc = (xx - c) ** 2 + (yy - r) ** 2 <= rad ** 2
+        crop = out[r0:r1, c0:c1].copy()
+        crop[disc] = 0.0
+        out[r0:r1, c0:c1] = _grow(crop, theta[r0:r1, c0:c1], t_period[r0:r1, c0:c1], bank,
+                                  _HEAL_ITER, update=disc)
+    return out
+
+
+def _spurious_pairs(col, row, direction, typ, *, per) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of minutiae that are artefacts of a clean pattern rather than two real minutiae.
+
+    A pair closer than half a period (any types), or closer than 0.9 period and involving a
+    bifurcation (spur, bridge, small lake) or two endings with opposite directions (a break or a
+    dot), all distances in units of the local period.
+
+    Returns
+    -------
+    pairs : (P, 2) int64 indices of the spurious pairs.
+    dist : (P,) float64 their distance, pixels.
+    """
+    if col.size < 2:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    pairs = cKDTree(np.stack([col, row], axis=1)).query_pairs(r=0.9 * float(np.max(per)),
+                                                               output_type="ndarray")
+    if pairs.size == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0)
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.hypot(col[i] - col[j], row[i] - row[j])
+    pij = 0.5 * (per[i] + per[j])
+    close = d < 0.5 * pij
+    with_bif = (typ[i] == MinutiaType.BIFURCATION) | (typ[j] == MinutiaType.BIFURCATION)
+    dd = np.abs(np.mod(direction[i] - direction[j] + np.pi, 2 * np.pi) - np.pi)
+    brk = (typ[i] == MinutiaType.ENDING) & (typ[j] == MinutiaType.ENDING) & (dd > 2.0)
+    bad = close | ((d < 0.9 * pij) & (with_bif | brk))
+    return pairs[bad].astype(np.int64), d[bad]
 
 
 def _normalise_amplitude(resp: np.ndarray, period_px: float) -> np.ndarray:
@@ -448,22 +520,10 @@ def extract_minutiae(binary: np.ndarray, orientation: np.ndarray, period_px: np.
     ay = -np.sin(th)[:, None, None]
     s = np.sum(m * (dx[None] * ax + dy[None] * ay), axis=(1, 2))
     direction = np.mod(np.where(s >= 0, th, th + np.pi), 2.0 * np.pi)
-    if clean and col.size > 1:
-        pts = np.stack([col, row], axis=1)
-        tree = cKDTree(pts)
-        pairs = tree.query_pairs(r=0.9 * float(np.max(per)), output_type="ndarray")
+    if clean:
+        pairs, _ = _spurious_pairs(col, row, direction, typ, per=per)
         drop = np.zeros(col.size, bool)
-        if pairs.size:
-            i, j = pairs[:, 0], pairs[:, 1]
-            d = np.hypot(col[i] - col[j], row[i] - row[j])
-            pij = 0.5 * (per[i] + per[j])
-            close = d < 0.5 * pij
-            with_bif = (typ[i] == MinutiaType.BIFURCATION) | (typ[j] == MinutiaType.BIFURCATION)
-            dd = np.abs(np.mod(direction[i] - direction[j] + np.pi, 2 * np.pi) - np.pi)
-            brk = (typ[i] == MinutiaType.ENDING) & (typ[j] == MinutiaType.ENDING) & (dd > 2.0)
-            bad = close | ((d < 0.9 * pij) & (with_bif | brk))
-            drop[i[bad]] = True
-            drop[j[bad]] = True
+        drop[pairs.ravel()] = True
         col, row, typ, direction = col[~drop], row[~drop], typ[~drop], direction[~drop]
     return col, row, direction, typ
 
@@ -560,9 +620,8 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     gh_n = int(np.ceil((w1 + _MARGIN_MM - gw0) / g)) + 1
     gu = gu0 + g * np.arange(gw_n)
     gwv = gw0 + g * np.arange(gh_n)
-    GU, GW = np.meshgrid(gu, gwv)
-    theta_g = _orientation_on(layout, GU, GW, fields_seed)
-    per_g = _period_on(layout, GU, GW, fields_seed, (pmin, pmax), half_width)
+    theta_g = _orientation_on(layout, gu, gwv, fields_seed)
+    per_g = _period_on(layout, gu, gwv, fields_seed, (pmin, pmax), half_width)
     t_g = (per_g - pmin) / (pmax - pmin)
 
     area_mm2 = (gu[-1] - gu[0]) * (gwv[-1] - gwv[0])
@@ -572,37 +631,56 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     sc = gen.integers(0, gw_n, n_seeds)
     seed_img[sr, sc] = gen.choice(np.array([-1.0, 1.0], np.float32), n_seeds)
     sigma_periods, n_iter = _growth_parameters(minutia_density)
-    grown = _grow(seed_img, theta_g, t_g, (pmin / g, pmax / g), n_iter, sigma_periods)
-    smooth = cv2.GaussianBlur(grown, (0, 0), _BLUR_PERIODS * pmin / g)
-    r_g = _normalise_amplitude(smooth, 0.5 * (pmin + pmax) / g).astype(np.float32)
+    bank = _gabor_bank((pmin / g, pmax / g), sigma_periods)
+    grown = _grow(seed_img, theta_g, t_g, bank, n_iter)
 
-    # output grid
+    # output grid, and the grid the true minutiae are extracted on (at most 0.05 mm)
     cols = u0 + pixel_mm * np.arange(width)
     rows = w0 + pixel_mm * np.arange(height)
     U, W = np.meshgrid(cols, rows)
-    mapx = ((U - gu0) / g).astype(np.float32)
-    mapy = ((W - gw0) / g).astype(np.float32)
-    r_out = cv2.remap(r_g, mapx, mapy, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-    ridges = (0.5 + 0.5 * np.tanh(_PROFILE_GAIN * r_out)).astype(np.float32)
-    orientation = _orientation_on(layout, U, W, fields_seed).astype(np.float32)
-    period = _period_on(layout, U, W, fields_seed, (pmin, pmax), half_width).astype(np.float32)
-
-    # true minutiae on a grid at most 0.05 mm
+    orientation = _orientation_on(layout, cols, rows, fields_seed).astype(np.float32)
+    period = _period_on(layout, cols, rows, fields_seed, (pmin, pmax), half_width).astype(np.float32)
     if pixel_mm <= _EXTRACT_PIXEL_MM * 1.0001:
-        ex_bin, ex_ori, ex_per, ex_px, ex_u0, ex_w0 = ridges > 0.5, orientation, period / pixel_mm, pixel_mm, u0, w0
+        ex_px, EU, EW, ex_ori, ex_per = pixel_mm, U, W, orientation, period / pixel_mm
     else:
         ex_px = _EXTRACT_PIXEL_MM
-        ec = u0 + ex_px * np.arange(int(np.floor((width - 1) * pixel_mm / ex_px)) + 1)
-        er = w0 + ex_px * np.arange(int(np.floor((height - 1) * pixel_mm / ex_px)) + 1)
-        EU, EW = np.meshgrid(ec, er)
-        r_ex = cv2.remap(r_g, ((EU - gu0) / g).astype(np.float32), ((EW - gw0) / g).astype(np.float32),
+        ecols = u0 + ex_px * np.arange(int(np.floor((width - 1) * pixel_mm / ex_px)) + 1)
+        erows = w0 + ex_px * np.arange(int(np.floor((height - 1) * pixel_mm / ex_px)) + 1)
+        EU, EW = np.meshgrid(ecols, erows)
+        ex_ori = _orientation_on(layout, ecols, erows, fields_seed)
+        ex_per = _period_on(layout, ecols, erows, fields_seed, (pmin, pmax), half_width) / ex_px
+
+    def resample(field: np.ndarray, UU: np.ndarray, WW: np.ndarray) -> np.ndarray:
+        return cv2.remap(field, ((UU - gu0) / g).astype(np.float32), ((WW - gw0) / g).astype(np.float32),
                          interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-        ex_bin = r_ex > 0
-        ex_ori = _orientation_on(layout, EU, EW, fields_seed)
-        ex_per = _period_on(layout, EU, EW, fields_seed, (pmin, pmax), half_width) / ex_px
-        ex_u0, ex_w0 = u0, w0
-    mc, mr, md, mt = extract_minutiae(ex_bin, ex_ori, ex_per, border_px=_BORDER_MM / ex_px)
-    minutiae = RidgeMinutiae(u_mm=ex_u0 + ex_px * mc, w_mm=ex_w0 + ex_px * mr,
+
+    def profile(grown_img: np.ndarray) -> np.ndarray:
+        smooth = cv2.GaussianBlur(grown_img, (0, 0), _BLUR_PERIODS * pmin / g)
+        return _normalise_amplitude(smooth, 0.5 * (pmin + pmax) / g).astype(np.float32)
+
+    border_px = _BORDER_MM / ex_px
+    r_g = profile(grown)
+    for _ in range(_HEAL_ROUNDS):
+        raw = extract_minutiae(resample(r_g, EU, EW) > 0, ex_ori, ex_per, border_px=0.5 * border_px,
+                               clean=False)
+        if raw[0].size < 2:
+            break
+        pairs, dist = _spurious_pairs(*raw, per=ex_per[np.round(raw[1]).astype(int), np.round(raw[0]).astype(int)])
+        if pairs.shape[0] == 0:
+            break
+        # heal breaks, dots, spurs, bridges and small lakes: regrow a disc around each pair from
+        # its surroundings with a more selective filter, which continues the ridges through it
+        centre_u = u0 + ex_px * 0.5 * (raw[0][pairs[:, 0]] + raw[0][pairs[:, 1]])
+        centre_w = w0 + ex_px * 0.5 * (raw[1][pairs[:, 0]] + raw[1][pairs[:, 1]])
+        radius = 0.5 * dist * ex_px / g + _HEAL_RADIUS_PERIODS * pmax / g
+        grown = _heal(grown, theta_g, t_g, (pmin / g, pmax / g), (centre_u - gu0) / g,
+                      (centre_w - gw0) / g, radius)
+        r_g = profile(grown)
+    r_ex = resample(r_g, EU, EW)
+    r_out = r_ex if ex_px == pixel_mm else resample(r_g, U, W)
+    ridges = (0.5 + 0.5 * np.tanh(_PROFILE_GAIN * r_out)).astype(np.float32)
+    mc, mr, md, mt = extract_minutiae(r_ex > 0, ex_ori, ex_per, border_px=border_px)
+    minutiae = RidgeMinutiae(u_mm=u0 + ex_px * mc, w_mm=w0 + ex_px * mr,
                              direction=md.astype(np.float64), type=mt.astype(np.int64))
     sps = tuple([("core", float(a), float(b)) for a, b in layout.cores]
                 + [("delta", float(a), float(b)) for a, b in layout.deltas])
