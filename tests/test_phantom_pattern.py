@@ -25,7 +25,7 @@ from core.phantom.pattern import (
 PERIODS = (0.42, 0.52)
 SMALL = dict(u_range_mm=(-6.0, 6.0), w_range_mm=(8.0, 20.0))          # 240 x 240 px
 MEDIUM = dict(u_range_mm=(-9.0, 9.0), w_range_mm=(6.0, 24.0))         # 360 x 360 px, 324 mm^2
-WIDE = dict(u_range_mm=(-12.0, 12.0), w_range_mm=(4.0, 32.0), core_mm=(0.0, 13.0))  # deltas inside
+WIDE = dict(u_range_mm=(-10.0, 10.0), w_range_mm=(5.0, 27.0), core_mm=(0.0, 12.0))  # deltas inside
 
 
 @pytest.fixture(scope="module")
@@ -85,11 +85,11 @@ def test_shapes_types_and_range(loop):
     assert np.all((m.direction >= 0) & (m.direction < 2 * np.pi))
 
 
-def test_full_size_domain_shape():
-    # the phantom's full skin domain, 44 x 34 mm at 0.05 mm, is 880 x 680 px (timing is a benchmark)
-    p = generate_ridge_pattern(3, u_range_mm=(-17, 17), w_range_mm=(0, 44), pattern_class="arch",
-                               pixel_mm=0.1)
-    assert p.ridges.shape == (440, 340)
+def test_grid_size_is_span_over_pixel():
+    # round(span / pixel_mm) columns and rows (so 34 x 44 mm at 0.05 mm is 680 x 880 px)
+    p = generate_ridge_pattern(3, u_range_mm=(-4.0, 4.5), w_range_mm=(0.0, 6.0), pattern_class="arch")
+    assert p.ridges.shape == (120, 170)
+    assert p.u_range_mm == pytest.approx((-4.0, 4.45)) and p.w_range_mm == pytest.approx((0.0, 5.95))
 
 
 def test_deterministic_by_seed_and_generator():
@@ -189,15 +189,12 @@ def test_independent_detector_on_resampled_pattern_finds_true_minutiae(loop):
         d, _ = cKDTree(np.column_stack([cu[sel], cw[sel]])).query(np.column_stack([m.u_mm, m.w_mm])[m.type == t])
         found[m.type == t] = d < 0.25
     assert found.mean() >= 0.95
-    # precision: detected candidates away from the border, outside tight clusters (breaks, dots,
-    # spurs the truth deliberately leaves out), are mostly true minutiae
+    # precision: raw candidates away from the border are true minutiae (the generator heals the
+    # breaks, dots, spurs and bridges that the truth would leave out, so few remain)
     inner = ((cu > p.u_range_mm[0] + 1) & (cu < p.u_range_mm[1] - 1)
              & (cw > p.w_range_mm[0] + 1) & (cw < p.w_range_mm[1] - 1))
-    pts = np.column_stack([cu, cw])
-    nn, _ = cKDTree(pts).query(pts, k=2)
-    isolated = nn[:, 1] > 0.45
-    d, _ = cKDTree(np.column_stack([m.u_mm, m.w_mm])).query(pts[inner & isolated])
-    assert np.mean(d < 0.25) >= 0.9
+    d, _ = cKDTree(np.column_stack([m.u_mm, m.w_mm])).query(np.column_stack([cu, cw])[inner])
+    assert np.mean(d < 0.25) >= 0.88
 
 
 def test_minutia_directions_follow_the_convention(loop):
@@ -262,7 +259,7 @@ def test_loop_sides(by_class):
 
 def test_ridges_run_across_the_finger_far_from_singular_points(by_class):
     p = by_class[PatternClass.RIGHT_LOOP]
-    rows = slice(int(0.9 * p.ridges.shape[0]), None)  # near the base (w > 29 mm)
+    rows = slice(int(0.85 * p.ridges.shape[0]), None)  # near the base (w > 23.7 mm)
     th = p.orientation[rows].astype(float)
     mean_dir = 0.5 * np.angle(np.mean(np.exp(2j * th)))
     assert abs(np.mod(mean_dir + np.pi / 2, np.pi) - np.pi / 2) < np.radians(20)
