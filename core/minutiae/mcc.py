@@ -56,9 +56,9 @@ class MCCTemplate:
         quality.
     xy : (N, 2) float64 in a y-up frame (x, -y) at 500 ppi; angle : (N,) direction (radians).
     valid : (N,) bool, cylinders that pass the validity rules.
-    values : (V, NS*NS*ND) float32 cell values of the valid cylinders (0 at invalid cells).
-    cell_valid : (V, NS*NS) float32 1 where a spatial cell is valid.
-    sq_cells : (V, NS*NS) float32 sum over directions of the squared values of each cell.
+    values : (V, NS*NS*ND) float64 cell values of the valid cylinders (0 at invalid cells).
+    cell_valid : (V, NS*NS) float64 1 where a spatial cell is valid.
+    sq_cells : (V, NS*NS) float64 sum over directions of the squared values of each cell.
     index : (V,) indices into ``minutiae`` of the valid cylinders.
     ppi : resolution the minutiae are in.
     """
@@ -156,9 +156,9 @@ def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> 
     ncell = p.ns * p.ns
     L = ncell * p.nd
     if n == 0:
-        z = np.zeros((0, L), np.float32)
-        return MCCTemplate(arr, xy, ang, np.zeros(0, bool), z, np.zeros((0, ncell), np.float32),
-                           np.zeros((0, ncell), np.float32), np.zeros(0, np.intp), ppi)
+        z = np.zeros((0, L))
+        return MCCTemplate(arr, xy, ang, np.zeros(0, bool), z, np.zeros((0, ncell)),
+                           np.zeros((0, ncell)), np.zeros(0, np.intp), ppi)
     off = cell_offsets(p)                                          # (C, 2)
     c, s = np.cos(ang), np.sin(ang)
     # rotate the layout by each minutia's direction (y-up frame), eq. 2
@@ -187,9 +187,9 @@ def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> 
     frac = cell_ok.sum(axis=1) / in_circle.sum()
     valid = (frac >= p.min_vc) & (count >= p.min_m)
     idx = np.nonzero(valid)[0]
-    vals = values[idx].reshape(len(idx), L).astype(np.float32)
-    cv = cell_ok[idx].astype(np.float32)
-    sq = (values[idx] ** 2).sum(axis=2).astype(np.float32)
+    vals = values[idx].reshape(len(idx), L)
+    cv = cell_ok[idx].astype(np.float64)
+    sq = (values[idx] ** 2).sum(axis=2)
     return MCCTemplate(arr, xy, ang, valid, vals, cv, sq, idx, ppi)
 
 

@@ -1,0 +1,89 @@
+"""The ``fpstation minutiae``, ``fpstation match`` and ``fpstation eval fvc`` commands.
+
+Run through station.cli.main on real FVC2002 prints (a few images, to stay fast).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.templates import TemplateFormat, read_template
+from station.cli import main
+from station.evaluation.fvc import fvc_files, protocol_pairs
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "fvc2002"
+DB1 = DATA / "DB1_B"
+pytestmark = pytest.mark.skipif(not DB1.is_dir(), reason="FVC2002 data not present")
+
+
+def test_minutiae_writes_an_iso_template_that_reads_back(tmp_path, capsys):
+    out = tmp_path / "t.iso"
+    assert main(["minutiae", str(DB1 / "101_1.tif"), "--out", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    t = read_template(out)
+    assert t.format == TemplateFormat.ISO_19794_2_2005
+    assert (t.width, t.height) == (388, 374)
+    assert len(t.views[0].minutiae) == info["count"] >= 12
+    assert info["reason"] is None and len(info["minutiae"]) == info["count"]
+
+
+def test_minutiae_ansi_and_plain_output(tmp_path, capsys):
+    out = tmp_path / "t.ansi"
+    assert main(["minutiae", str(DB1 / "101_2.tif"), "--out", str(out), "--format", "ansi"]) == 0
+    assert "minutiae" in capsys.readouterr().out
+    assert read_template(out).format == TemplateFormat.ANSI_378_2004
+
+
+def test_match_images_and_templates(tmp_path, capsys):
+    tpl = tmp_path / "a.iso"
+    main(["minutiae", str(DB1 / "101_1.tif"), "--out", str(tpl)])
+    capsys.readouterr()
+    assert main(["match", str(tpl), str(DB1 / "101_2.tif"), "--json"]) == 0
+    genuine = json.loads(capsys.readouterr().out)
+    assert genuine["a_source"] == "template" and genuine["b_source"] == "image"
+    assert genuine["score"] > 0.1 and len(genuine["pairs"]) >= 5
+    assert main(["match", str(DB1 / "101_1.tif"), str(DB1 / "102_1.tif")]) == 0
+    impostor = float(capsys.readouterr().out)
+    assert impostor < genuine["score"] / 3
+
+
+def test_bad_files_are_reported_not_crashed(tmp_path, capsys):
+    bad = tmp_path / "x.png"
+    bad.write_text("not an image")
+    assert main(["minutiae", str(bad)]) == 1
+    assert "not an image" in capsys.readouterr().err
+    trunc = tmp_path / "t.iso"
+    trunc.write_bytes(b"FMR\x00 20\x00\x00\x00")
+    assert main(["match", str(trunc), str(DB1 / "101_1.tif")]) == 1
+
+
+def test_fvc_protocol_counts_on_db1_b():
+    groups = fvc_files(DB1)
+    genuine, impostor, cross = protocol_pairs(groups)
+    assert (len(genuine), len(impostor), len(cross)) == (280, 45, 2880)
+    ids = np.array([int(p.stem.split("_")[0]) for ps in groups.values() for p in ps])
+    assert np.all(ids[genuine[:, 0]] == ids[genuine[:, 1]])
+    assert np.all(ids[cross[:, 0]] != ids[cross[:, 1]])
+    assert set(impostor.ravel()) == {8 * k for k in range(10)}   # the first impressions
+
+
+def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
+    for f in (101, 102, 103):
+        for i in (1, 2, 3):
+            (tmp_path / f"{f}_{i}.tif").symlink_to(DB1 / f"{f}_{i}.tif")
+    assert main(["eval", "fvc", "--root", str(tmp_path), "--json"]) == 0
+    out = capsys.readouterr()
+    fig = json.loads(out.out)
+    assert (fig["genuine"], fig["impostor"], fig["impostor_cross"]) == (9, 3, 27)
+    for key in ("eer", "fmr100", "eer_cross", "fmr100_cross"):
+        assert 0 <= fig[key] <= 1
+    assert fig["empty_templates"] == 0 and fig["extract_ms_mean"] > 0 and fig["match_ms_mean"] > 0
+    assert "lss-r" in fig and "[eval]" in out.err
+
+
+def test_eval_fvc_on_a_folder_without_images(tmp_path, capsys):
+    assert main(["eval", "fvc", "--root", str(tmp_path)]) == 1
+    assert "no FVC images" in capsys.readouterr().err
