@@ -6,6 +6,7 @@ a killed import leaves a resumable session, never a row naming a missing file (d
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -52,6 +53,9 @@ class ImportResult:
     files_written: int
     bytes_written: int
     subject: str
+    #: Rows written by the final unit of work, and the seconds it took (the metadata ingest rate).
+    rows: int = 0
+    rows_seconds: float = 0.0
 
 
 def insert_ignore(session, database: Database, table, rows: list[dict], keys: list[str]) -> None:
@@ -210,25 +214,31 @@ def import_session(database: Database, folder: str | os.PathLike, *,
     say(f"stored {written} new files ({nbytes} bytes) of session {m.session_id}")
 
     # Unit of work 2: every row of the session, at once.
+    timing = {"rows": 0, "seconds": 0.0}
+
     def finish() -> str:
+        start = time.perf_counter()
         with database.session() as s:
             row = _lock_session_row(s, database, session_id)
             if row.status == "complete":
                 return "already-imported"
-            _insert_session_rows(s, database, row, plan)
+            timing["rows"] = _insert_session_rows(s, database, row, plan)
             crash_point("rows inserted")
             s.execute(delete(PendingBlob).where(PendingBlob.session_id == session_id))
             row.status = "complete"
             row.imported_at = utc_now()
+        timing["seconds"] = time.perf_counter() - start
         return state
 
     final = _retrying(finish)
     crash_point("committed")
     say(f"session {m.session_id}: {len(plan.captures)} captures {final}")
-    return ImportResult(m.session_id, final, len(plan.captures), written, nbytes, plan.subject)
+    return ImportResult(m.session_id, final, len(plan.captures), written, nbytes, plan.subject,
+                        timing["rows"], timing["seconds"])
 
 
-def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _Plan) -> None:
+def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _Plan) -> int:
+    """Insert the session's blob, finger, file and capture rows; returns how many rows."""
     m = plan.manifest
     # Blobs first (shared between sessions: insert-or-ignore).
     sizes: dict[str, tuple[int, str]] = {}
@@ -290,6 +300,7 @@ def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _P
              for c in plan.captures if c.retake_of and c.retake_of in ids]
     if links:
         s.execute(update(CaptureRecord), links)
+    return len(sizes) + len(positions) + len(files) + len(rows)
 
 
 # --------------------------------------------------------------------------------------------
