@@ -1,0 +1,167 @@
+"""One call that simulates a whole phantom finger: shape, pattern, surface, scans, photos, contact.
+
+Deterministic by seed; each part draws from its own child generator (SeedSequence.spawn).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.errors import InputError
+from core.finger import FingerKind
+from core.phantom.contact import ContactSequence, simulate_rolling
+from core.phantom.pattern import RidgePattern, generate_ridge_pattern
+from core.phantom.photo import PHOTO_VIEWS, SimulatedPhoto, simulate_photo
+from core.phantom.scan import SCAN_SIDES, SimulatedScan, simulate_scan
+from core.phantom.shape import FingerShape, sample_shape
+from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
+
+__all__ = ["SimulationProfile", "FULL", "SMALL", "PhantomFinger", "simulate_finger", "PART_NAMES"]
+
+#: Order of the child generators spawned from the seed (adding parts appends, never reorders).
+PART_NAMES = ("shape", "pattern", "relief", "scan-left", "scan-right", "photo-frontal", "photo-left",
+              "photo-right", "contact")
+
+
+@dataclass(frozen=True)
+class SimulationProfile:
+    """Resolution knobs of the simulation; every profile runs the same code paths.
+
+    Attributes
+    ----------
+    name : profile name.
+    scan_spacing_mm : grid pitch of the scans, mm.
+    photo_size : (W, H) of the photos, pixels.
+    contact_frames : frames of the rolling sequence.
+    contact_size_px : (H, W) of the platen image at 500 ppi.
+    contact_coarse_mm : pitch of the splatted surface samples of the contact simulation, mm.
+    """
+
+    name: str
+    scan_spacing_mm: float
+    photo_size: tuple[int, int]
+    contact_frames: int
+    contact_size_px: tuple[int, int] = (640, 640)
+    contact_coarse_mm: float = 0.12
+
+
+FULL = SimulationProfile("full", scan_spacing_mm=0.033, photo_size=(1200, 1600), contact_frames=80)
+SMALL = SimulationProfile("small", scan_spacing_mm=0.1, photo_size=(480, 640), contact_frames=24,
+                          contact_coarse_mm=0.15)
+
+
+@dataclass(frozen=True, eq=False)
+class PhantomFinger:
+    """A simulated finger with all its captures and their truth.
+
+    Attributes
+    ----------
+    seed : the seed.
+    kind : FingerKind.
+    profile : the SimulationProfile used.
+    shape : FingerShape.
+    pattern : RidgePattern (skin coordinates u, w).
+    surface : FingerSurface (the truth every stage is measured against).
+    relief_mm : crest-to-valley relief height, mm.
+    minutiae : SurfaceMinutiae, the true 3D minutiae (positions, directions, types, u, w).
+    scans : tuple of 2 SimulatedScan, ``"scan-left"`` then ``"scan-right"``.
+    photos : tuple of 3 SimulatedPhoto, ``"photo-frontal"``, ``"photo-left"``, ``"photo-right"``.
+    contact : ContactSequence (rolling sequence; 8 sampled frames; pressure; ppi = 500).
+    timings_s : seconds spent per part (``"pattern"``, ``"scan-left"``, ..., ``"total"``).
+    """
+
+    seed: int
+    kind: FingerKind
+    profile: SimulationProfile
+    shape: FingerShape
+    pattern: RidgePattern
+    surface: FingerSurface
+    relief_mm: float
+    minutiae: SurfaceMinutiae
+    scans: tuple
+    photos: tuple
+    contact: ContactSequence
+    timings_s: dict = field(default_factory=dict)
+
+    def scan(self, name: str) -> SimulatedScan:
+        """The scan called ``name``."""
+        for s in self.scans:
+            if s.name == name:
+                return s
+        raise InputError(f"no scan named {name!r}; have {[s.name for s in self.scans]}")
+
+    def photo(self, name: str) -> SimulatedPhoto:
+        """The photo called ``name``."""
+        for p in self.photos:
+            if p.name == name:
+                return p
+        raise InputError(f"no photo named {name!r}; have {[p.name for p in self.photos]}")
+
+
+def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
+                    pressure: float = 1.0, weak_relief: bool = False,
+                    minutia_density: float = 1.0) -> PhantomFinger:
+    """Simulate a phantom finger and all its captures, deterministic by seed.
+
+    Parameters
+    ----------
+    seed : non-negative int; the same seed (and arguments) gives identical arrays and bytes.
+    kind : finger kind.
+    profile : :data:`FULL` (scans 0.033 mm, photos 1200 x 1600, 80 frames) or :data:`SMALL`
+        (0.1 mm, 480 x 640, 24 frames) or a custom SimulationProfile.
+    pressure : relative contact pressure (1.0 normal).
+    weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
+    minutia_density : passed to the pattern generator (1.0 = natural).
+
+    Returns
+    -------
+    PhantomFinger
+
+    Raises
+    ------
+    InputError
+        On a negative or non-integer seed, an unknown kind, or bad pressure/density.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+    try:
+        kind = FingerKind(kind)
+    except ValueError as exc:
+        raise InputError(f"unknown finger kind {kind!r}; use one of {[k.value for k in FingerKind]}") from exc
+    if not (np.isfinite(pressure) and pressure > 0):
+        raise InputError(f"pressure must be a positive number, got {pressure!r}")
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    rngs = dict(zip(PART_NAMES, (np.random.default_rng(s) for s in
+                                 np.random.SeedSequence(int(seed)).spawn(len(PART_NAMES)))))
+
+    t0 = time.perf_counter()
+    shape = sample_shape(kind, rngs["shape"])
+    u_range, w_range = print_domain(shape)
+    pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range,
+                                     minutia_density=minutia_density)
+    lo, hi = (0.012, 0.018) if weak_relief else (0.03, 0.08)
+    relief = float(rngs["relief"].uniform(lo, hi))
+    surface = FingerSurface(shape, pattern, relief)
+    minutiae = surface.minutiae_3d()
+    timings["pattern"] = time.perf_counter() - t0
+
+    scans = []
+    for name in SCAN_SIDES:
+        t0 = time.perf_counter()
+        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm))
+        timings[name] = time.perf_counter() - t0
+    photos = []
+    for name in PHOTO_VIEWS:
+        t0 = time.perf_counter()
+        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size))
+        timings[name] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    contact = simulate_rolling(surface, rngs["contact"], n_frames=profile.contact_frames, pressure=pressure,
+                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm)
+    timings["contact"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    return PhantomFinger(int(seed), kind, profile, shape, pattern, surface, relief, minutiae,
+                         tuple(scans), tuple(photos), contact, timings)
