@@ -59,6 +59,7 @@ _HEAL_SIGMA_PERIODS = 0.6  # Gabor sigma (periods) used to regrow the discs arou
 _HEAL_RADIUS_PERIODS = 0.6  # disc radius beyond half the pair's distance, in periods
 _HEAL_ITER = 5
 _HEAL_ROUNDS = 1
+_SADDLE_PUSH = 0.3
 _BLUR_PERIODS = 0.2       # Gaussian blur (sigma, in periods) of the grown binary-like pattern
 _PROFILE_GAIN = 1.5       # ridges = 0.5 + 0.5 tanh(gain * r), r of unit local amplitude
 
@@ -408,6 +409,26 @@ def _heal(grown: np.ndarray, theta: np.ndarray, t_period: np.ndarray, periods_px
     return out
 
 
+def _firm_saddles(r: np.ndarray, period_px: float, push: float) -> np.ndarray:
+    """Push the ridge field away from 0 at its saddles (thin necks and gaps), keeping its sign.
+
+    ``r * (1 + push * s / sqrt(r^2 + 0.1^2))`` with ``s`` a smooth indicator of places where both
+    ``r`` and its gradient are small. The factor is positive and smooth, so the ridge/valley
+    topology ({r > 0}) is unchanged, but a neck or a gap no longer sits at the threshold.
+
+    Parameters
+    ----------
+    r : (H, W) float32 ridge field of about unit amplitude.
+    period_px : mean ridge period, pixels.
+    push : strength (0 = no change).
+    """
+    gy, gx = np.gradient(r)
+    grad = np.hypot(gx, gy) * period_px / (2.0 * np.pi)  # about 1 at a sinusoid's zero crossing
+    weak = np.exp(-(r / 0.3) ** 2 - (grad / 0.35) ** 2).astype(np.float32)
+    s = np.clip(2.0 * cv2.GaussianBlur(weak, (0, 0), period_px / 8.0), 0.0, 1.0)
+    return (r * (1.0 + push * s / np.sqrt(r * r + 0.01))).astype(np.float32)
+
+
 def _spurious_pairs(col, row, direction, typ, *, per) -> tuple[np.ndarray, np.ndarray]:
     """Pairs of minutiae that are artefacts of a clean pattern rather than two real minutiae.
 
@@ -656,7 +677,10 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
 
     def profile(grown_img: np.ndarray) -> np.ndarray:
         smooth = cv2.GaussianBlur(grown_img, (0, 0), _BLUR_PERIODS * pmin / g)
-        return _normalise_amplitude(smooth, 0.5 * (pmin + pmax) / g).astype(np.float32)
+        r = _normalise_amplitude(smooth, 0.5 * (pmin + pmax) / g).astype(np.float32)
+        if _SADDLE_PUSH:
+            r = _firm_saddles(r, 0.5 * (pmin + pmax) / g, _SADDLE_PUSH)
+        return r
 
     border_px = _BORDER_MM / ex_px
     r_g = profile(grown)
