@@ -108,3 +108,10 @@ def test_verify_command_clean_exit_zero(database, db_url, data_dir):
     result = run_cli("db", "verify", "--db", db_url, "--data-dir", str(data_dir))
     assert result.returncode == 0, result.stdout + result.stderr
     assert result.stdout.strip().endswith("OK")
+
+
+def test_verify_of_an_empty_database_says_so(tmp_path):
+    url = f"sqlite:///{tmp_path / 'nothing.sqlite3'}"
+    result = run_cli("db", "verify", "--db", url, "--data-dir", str(tmp_path))
+    assert result.returncode == 1
+    assert "holds no fpstation database" in result.stderr and "Traceback" not in result.stderr

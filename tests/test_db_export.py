@@ -238,3 +238,32 @@ def test_export_command_and_reimport_command(db_url, data_dir, tmp_path):
     result = run_cli("db", "verify", "--db", f"sqlite:///{second / 'db.sqlite3'}",
                      "--data-dir", str(second))
     assert result.returncode == 0, result.stdout
+
+
+def test_multipage_sequence_exports_its_sampled_pages(database, tmp_path):
+    import io
+    from datetime import datetime, timezone
+
+    from PIL import Image
+
+    from core.capture import DeviceIdentity
+    from core.session import SessionWriter
+    pages = [Image.fromarray(_ridges(k, 96)) for k in range(12)]
+    buf = io.BytesIO()
+    pages[0].save(buf, format="TIFF", save_all=True, append_images=pages[1:], dpi=(500, 500))
+    folder = tmp_path / "tiff"
+    t = datetime(2026, 5, 1, tzinfo=timezone.utc)
+    with SessionWriter(folder, session_id="tiff-1", station_id="b", software_version="t",
+                       operator="op", subject_pseudonym="TIFF-1", clock=lambda: t) as w:
+        w.add_capture(3, "contact-roll", buf.getvalue(), device=DeviceIdentity("ftir"),
+                      sampled_pages=[0, 1, 3, 5, 6, 8, 10, 11])
+        w.mark_step(3, "contact-roll", "done")
+    import_session(database, folder)
+    out = tmp_path / "out"
+    export(database, ExportOptions(out=out, parts=("png", "iso")))
+    images = json.loads((out / "manifest.json").read_text())["subjects"][0]["fingers"][0]["images"]
+    assert [i["name"][-4:] for i in images] == ["p000", "p001", "p003", "p005", "p006", "p008",
+                                                "p010", "p011"]
+    for image in images:
+        assert read_image(out / image["png"]["path"]).ppi == pytest.approx(500)
+        assert read_template(out / image["iso"]["path"]).width == 96

@@ -62,10 +62,23 @@ def _upgrade(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from db.engine import connect
+    from db import migrate
+    from db.engine import connect, make_engine, resolve_data_dir, resolve_url
+    from db.errors import DatabaseError
     from db.verify import verify
 
-    with connect(args.db, args.data_dir, upgrade=False) as database:
+    url = resolve_url(args.db, resolve_data_dir(args.data_dir))
+    engine = make_engine(url)
+    try:
+        empty = migrate.current_revision(engine) is None
+    finally:
+        engine.dispose()
+    if empty:
+        from sqlalchemy.engine import make_url
+        raise DatabaseError(f"{make_url(url).render_as_string(hide_password=True)} holds no "
+                            "fpstation database (no schema); check --db and --data-dir, or run "
+                            "`fpstation db upgrade` to create one")
+    with connect(args.db, args.data_dir) as database:
         if args.clean_tmp:
             removed = database.blobs.clean_tmp()
             print(f"removed {removed} temporary files", file=sys.stderr)
