@@ -197,6 +197,17 @@ def test_independent_detector_on_resampled_pattern_finds_true_minutiae(loop):
     assert np.mean(d < 0.25) >= 0.88
 
 
+def test_true_minutiae_are_stable_under_threshold_shifts(loop):
+    """Necks and gaps are firm: a slightly different binarisation level finds the same minutiae."""
+    p = loop
+    m = np.column_stack([p.minutiae.u_mm, p.minutiae.w_mm])
+    for level in (0.45, 0.55):
+        cands, _ = _cn_candidates(p.ridges > level, cv2.ximgproc.THINNING_ZHANGSUEN)
+        q = np.column_stack([p.origin_mm[0] + p.pixel_mm * cands[:, 0], p.origin_mm[1] + p.pixel_mm * cands[:, 1]])
+        d, _ = cKDTree(q).query(m)
+        assert np.mean(d < 0.25) >= 0.93, level
+
+
 def test_minutia_directions_follow_the_convention(loop):
     """Ending: ridge ahead (its body), valley behind; bifurcation: valley ahead (between branches)."""
     p = loop

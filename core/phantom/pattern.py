@@ -1,6 +1,6 @@
-"""SFinGe-style 2D ridge pattern of a phantom finger, in the skin plane (u across, w along, mm).
+"""SFinGe-style 2D ridge pattern of a phantom finger in the skin plane (u across, w along, in mm).
 
-Orientation field with singular points, smooth period map, ridges grown by iterated Gabor filtering of seeds, true minutiae.
+Orientation field with cores and deltas, period map, ridges grown by iterated Gabor filtering, true minutiae.
 """
 from __future__ import annotations
 
@@ -57,9 +57,9 @@ _EXTRACT_PIXEL_MM = 0.05  # minutiae are extracted on a grid at least this fine
 _SEEDS_PER_MM2 = 3.0      # density of random +-1 seeds in the initial image
 _HEAL_SIGMA_PERIODS = 0.6  # Gabor sigma (periods) used to regrow the discs around spurious pairs
 _HEAL_RADIUS_PERIODS = 0.6  # disc radius beyond half the pair's distance, in periods
-_HEAL_ITER = 5
-_HEAL_ROUNDS = 1
-_SADDLE_PUSH = 0.3
+_HEAL_ITER = 5            # regrowth iterations of those discs
+_HEAL_ROUNDS = 1          # detect-and-heal rounds
+_SADDLE_PUSH = 0.3        # strength of the push away from the threshold at necks and gaps
 _BLUR_PERIODS = 0.2       # Gaussian blur (sigma, in periods) of the grown binary-like pattern
 _PROFILE_GAIN = 1.5       # ridges = 0.5 + 0.5 tanh(gain * r), r of unit local amplitude
 
@@ -660,6 +660,7 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     rows = w0 + pixel_mm * np.arange(height)
     U, W = np.meshgrid(cols, rows)
     orientation = _orientation_on(layout, cols, rows, fields_seed).astype(np.float32)
+    orientation[orientation >= np.float32(np.pi)] = 0.0  # float32 rounding of values just below pi
     period = _period_on(layout, cols, rows, fields_seed, (pmin, pmax), half_width).astype(np.float32)
     if pixel_mm <= _EXTRACT_PIXEL_MM * 1.0001:
         ex_px, EU, EW, ex_ori, ex_per = pixel_mm, U, W, orientation, period / pixel_mm
