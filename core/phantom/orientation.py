@@ -41,10 +41,15 @@ def smooth_random_field(rng: np.random.Generator, u: np.ndarray, w: np.ndarray, 
     k = 2.0 * np.pi / lam
     u = np.asarray(u, float)
     w = np.asarray(w, float)
+    c = amp * np.exp(1j * phase)
+    if u.ndim == 2 and w.ndim == 2 and u.shape[0] == 1 and w.shape[1] == 1:
+        # a grid: sum_i c_i e^{i kx_i u} e^{i kw_i w} is one (H, n) @ (n, W) product
+        rows = np.exp(1j * np.outer(k * np.sin(ang), w[:, 0])).T            # (H, n)
+        cols = c[:, None] * np.exp(1j * np.outer(k * np.cos(ang), u[0]))    # (n, W)
+        return (rows @ cols).real
     out = np.zeros(np.broadcast(u, w).shape, complex)
-    for i in range(n_waves):  # a handful of waves; separable when u is a row and w a column
-        out += (amp[i] * np.exp(1j * phase[i])) * (np.exp(1j * k[i] * np.cos(ang[i]) * u)
-                                                   * np.exp(1j * k[i] * np.sin(ang[i]) * w))
+    for i in range(n_waves):  # a handful of waves, each vectorised over the points
+        out += c[i] * np.exp(1j * k[i] * (np.cos(ang[i]) * u + np.sin(ang[i]) * w))
     return out.real
 
 

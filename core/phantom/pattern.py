@@ -47,6 +47,7 @@ CLASS_FREQUENCIES: dict[PatternClass, float] = {
     PatternClass.WHORL: 0.279,
 }
 
+_TILE = 96                # tile side (growth pixels) of the per-tile Gabor filtering
 _N_ORI_BINS = 16          # orientation bins of the Gabor bank (interpolated between neighbours)
 _N_ITER = 12              # Gabor growth iterations at minutia_density <= 2
 _GROWTH_GAIN = 3.0        # amplification before clipping at each iteration
@@ -345,35 +346,50 @@ def _grow(seed_img: np.ndarray, theta: np.ndarray, t_period: np.ndarray, bank, n
     -------
     img : (H, W) float32 in [-1, 1], the grown binary-like pattern (+1 on ridges).
     """
+    h, w = theta.shape
     pos = theta * (_N_ORI_BINS / np.pi)
     k0 = np.floor(pos).astype(np.int64) % _N_ORI_BINS
     f = (pos - np.floor(pos)).astype(np.float32)
     k1 = (k0 + 1) % _N_ORI_BINS
     tp = t_period.astype(np.float32)
     sel = np.ones(theta.shape, bool) if update is None else np.asarray(update, bool)
-    weights = []
-    for k in range(_N_ORI_BINS):  # per-bin weights of the pixels to update, as index lists
-        wk = np.where(k0 == k, 1.0 - f, 0.0) + np.where(k1 == k, f, 0.0)
-        idx = np.flatnonzero((wk > 0) & sel)
-        weights.append((idx, wk.ravel()[idx].astype(np.float32), tp.ravel()[idx]))
-    img = np.array(seed_img, dtype=np.float32)
-    flat = img.reshape(-1)
-    upd = np.flatnonzero(sel)
-    out = np.zeros(img.size, np.float32)
-    for _ in range(n_iter):
-        out[upd] = 0.0
-        for k in range(_N_ORI_BINS):
-            idx, wk, tk = weights[k]
-            if idx.size == 0:
+    half = max(len(bank[j][0][0]) for j in range(2)) // 2
+    # tiles: each holds a few orientation bins (orientation is smooth), so each bin's filters run
+    # only on the tiles that use it (plus a margin of the kernel's half-width: exact results)
+    jobs = []
+    for r0 in range(0, h, _TILE):
+        for c0 in range(0, w, _TILE):
+            r1, c1 = min(h, r0 + _TILE), min(w, c0 + _TILE)
+            tsel = sel[r0:r1, c0:c1]
+            if not tsel.any():
                 continue
-            resp = []
-            for j in range(2):
-                axr, ayr, axi, ayi = bank[j][k]
-                r = (cv2.sepFilter2D(img, cv2.CV_32F, axr, ayr, borderType=cv2.BORDER_REFLECT)
-                     - cv2.sepFilter2D(img, cv2.CV_32F, axi, ayi, borderType=cv2.BORDER_REFLECT))
-                resp.append(r.ravel()[idx])
-            out[idx] += wk * (resp[0] + tk * (resp[1] - resp[0]))
-        flat[upd] = np.clip(_GROWTH_GAIN * out[upd], -1.0, 1.0)
+            tk0, tk1, tf, ttp = k0[r0:r1, c0:c1], k1[r0:r1, c0:c1], f[r0:r1, c0:c1], tp[r0:r1, c0:c1]
+            pr0, pr1, pc0, pc1 = max(0, r0 - half), min(h, r1 + half), max(0, c0 - half), min(w, c1 + half)
+            bins = []
+            for k in np.unique(np.concatenate([tk0[tsel], tk1[tsel]])):
+                wk = np.where(tk0 == k, 1.0 - tf, 0.0) + np.where(tk1 == k, tf, 0.0)
+                idx = np.flatnonzero((wk > 0) & tsel)
+                bins.append((int(k), idx, wk.ravel()[idx].astype(np.float32), ttp.ravel()[idx]))
+            jobs.append(((r0, r1, c0, c1), (pr0, pr1, pc0, pc1), np.flatnonzero(tsel), bins))
+    img = np.array(seed_img, dtype=np.float32)
+    new = img.copy()
+    for _ in range(n_iter):
+        for (r0, r1, c0, c1), (pr0, pr1, pc0, pc1), upd, bins in jobs:
+            src = img[pr0:pr1, pc0:pc1]
+            acc = np.zeros((r1 - r0) * (c1 - c0), np.float32)
+            for k, idx, wk, tk in bins:
+                resp = []
+                for j in range(2):
+                    axr, ayr, axi, ayi = bank[j][k]
+                    r = (cv2.sepFilter2D(src, cv2.CV_32F, axr, ayr, borderType=cv2.BORDER_REFLECT)
+                         - cv2.sepFilter2D(src, cv2.CV_32F, axi, ayi, borderType=cv2.BORDER_REFLECT))
+                    resp.append(r[r0 - pr0:r1 - pr0, c0 - pc0:c1 - pc0].ravel()[idx])
+                acc[idx] += wk * (resp[0] + tk * (resp[1] - resp[0]))
+            tile = new[r0:r1, c0:c1].reshape(-1).copy()
+            tile[upd] = np.clip(_GROWTH_GAIN * acc[upd], -1.0, 1.0)
+            new[r0:r1, c0:c1] = tile.reshape(r1 - r0, c1 - c0)
+        img, new = new, img
+        new[...] = img
     return img
 
 
@@ -512,9 +528,11 @@ def extract_minutiae(binary: np.ndarray, orientation: np.ndarray, period_px: np.
         lab, n = ndimage.label(cn == val, structure=np.ones((3, 3)))
         if n == 0:
             continue
-        rc = np.array(ndimage.center_of_mass(np.ones_like(lab), lab, np.arange(1, n + 1))).reshape(-1, 2)
-        rows.append(rc[:, 0])
-        cols.append(rc[:, 1])
+        rr, cc = np.nonzero(lab)  # centroid of each cluster of candidate pixels
+        ll = lab[rr, cc]
+        cnt = np.bincount(ll, minlength=n + 1)[1:]
+        rows.append(np.bincount(ll, weights=rr, minlength=n + 1)[1:] / cnt)
+        cols.append(np.bincount(ll, weights=cc, minlength=n + 1)[1:] / cnt)
         types.append(np.full(n, int(code), np.int64))
     if not cols:
         z = np.zeros(0)
