@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 from sqlalchemy import func, select
@@ -112,13 +113,18 @@ def test_import_command(db_url, data_dir, tmp_path):
 
 
 _CONCURRENT = """
-import sys, json
+import json, os, sys, time
 from db.engine import connect
 from db.importer import import_session
 db = connect(sys.argv[1], sys.argv[2])
-for folder in sys.argv[3:]:
+ready, go = sys.argv[3], sys.argv[4]
+open(ready, "w").close()
+while not os.path.exists(go):
+    time.sleep(0.005)
+start = time.time()
+for folder in sys.argv[5:]:
     import_session(db, folder)
-print(json.dumps("ok"))
+print(json.dumps([start, time.time()]))
 """
 
 
@@ -126,18 +132,27 @@ def test_two_processes_import_at_once(db_url, data_dir, tmp_path):
     """Two processes, different sessions (one subject shared), same database: both succeed."""
     connect(db_url, data_dir).close()   # schema first, as the station does at start
     groups = [[make_session(tmp_path / f"p{g}-{i}", seed=100 + 10 * g + i, frames=12,
-                            subject="SHARED" if i == 0 else None) for i in range(3)]
+                            subject="SHARED" if i == 0 else None) for i in range(4)]
               for g in range(2)]
+    go = tmp_path / "go"
+    ready = [tmp_path / f"ready{g}" for g in range(2)]
     procs = [subprocess.Popen([sys.executable, "-c", _CONCURRENT, db_url, str(data_dir),
-                               *map(str, folders)], cwd=REPO, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for folders in groups]
+                               str(ready[g]), str(go), *map(str, folders)], cwd=REPO,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for g, folders in enumerate(groups)]
+    deadline = time.monotonic() + 60
+    while not all(r.exists() for r in ready) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    go.touch()                          # both start importing at the same moment
     outs = [p.communicate(timeout=120) for p in procs]
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, err
         assert "locked" not in err
+    (s0, e0), (s1, e1) = (json.loads(out) for out, _ in outs)
+    assert max(s0, s1) < min(e0, e1), "the two imports did not overlap"
     db = connect(db_url, data_dir)
     try:
-        assert _count(db, EnrollmentSession) == 6 and _count(db, Subject) == 5
+        assert _count(db, EnrollmentSession) == 8 and _count(db, Subject) == 7
         expected = sum(len(read_session(f).manifest.all_captures()) for g in groups for f in g)
         assert _count(db, CaptureRecord) == expected
         assert verify(db).ok
