@@ -266,15 +266,15 @@ class _ContactModel:
         fy_c = fy[i0] * (1 - b0) + fy[i0 + 1] * b0
         xmap = place_xy[0] + self.g * (fx - fx_c[:, None])
         ymap = place_xy[1] - self.g * (fy - fy_c[None, :])
+        dx, dy = distortion(xmap, ymap, place_xy, t_seq)      # smooth: sampled on the map grid
+        xmap, ymap = xmap + dx, ymap + dy
 
         def forward(u, w):
             """Skin (u, w) -> image (col, row), depth z (mm) and base normal z (undeformed)."""
             fr = surf.frame(u, w)
             p = fr.points @ rot.T + trans
             c, r = self.to_grid(p[..., 0], p[..., 1])
-            xf, yf = _bilinear(xmap, c, r), _bilinear(ymap, c, r)
-            dx, dy = distortion(xf, yf, place_xy, t_seq)
-            oc, orow = self.to_px(xf + dx, yf + dy)
+            oc, orow = self.to_px(_bilinear(xmap, c, r), _bilinear(ymap, c, r))
             return oc, orow, p[..., 2], fr.normals @ rot[2]
 
         # 2. splat the samples at their flattened, distorted positions into the image

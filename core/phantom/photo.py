@@ -181,24 +181,27 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     ok = surface.on_surface(u, w)
     pix, wi, u, w = pix[ok], wi[ok], u[ok], w[ok]
 
-    # shading per pixel
-    prof = surface.ridge_profile(u, w)
-    hu, hw = surface.relief_gradient(u, w)
-    n = n_s[wi] - hu[:, None] * tu_s[wi] - hw[:, None] * tw_s[wi]
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    view = -p[wi]
-    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    # shading per pixel (float32): base normal tilted by the relief gradient, key + ambient light
+    f32 = np.float32
+    prof = surface.ridge_profile(u, w).astype(f32)
+    hu, hw = (g.astype(f32) for g in surface.relief_gradient(u, w))
+    n = n_s.astype(f32)[wi] - hu[:, None] * tu_s.astype(f32)[wi] - hw[:, None] * tw_s.astype(f32)[wi]
+    n /= np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
+    view = -p.astype(f32)[wi]
+    view /= np.sqrt(np.einsum("ij,ij->i", view, view))[:, None]
     light = np.array([rng.uniform(-0.6, 0.6), rng.uniform(0.1, 0.7), 1.0])
-    light /= np.linalg.norm(light)
-    half = light + view
-    half /= np.linalg.norm(half, axis=1, keepdims=True)
-    diffuse = np.clip(n @ light, 0.0, None)
-    shininess = rng.uniform(18.0, 40.0)
-    spec = np.clip(np.sum(n * half, axis=1), 0.0, None) ** shininess
-    tone = _SKIN_TONES[rng.integers(0, len(_SKIN_TONES))] * rng.uniform(0.92, 1.08, 3)
-    ambient, kd, ks = rng.uniform(0.25, 0.4), rng.uniform(0.6, 0.8), rng.uniform(0.15, 0.35)
-    albedo = (0.9 + 0.1 * prof)[:, None] * tone
-    shade = albedo * (ambient + kd * diffuse)[:, None] + 255.0 * ks * spec[:, None]
+    light = (light / np.linalg.norm(light)).astype(f32)
+    half = view + light
+    half /= np.sqrt(np.einsum("ij,ij->i", half, half))[:, None]
+    diffuse = np.maximum(n @ light, 0.0)
+    shininess = f32(rng.uniform(18.0, 40.0))
+    spec = np.maximum(np.einsum("ij,ij->i", n, half), 0.0) ** shininess
+    tone = (_SKIN_TONES[rng.integers(0, len(_SKIN_TONES))] * rng.uniform(0.92, 1.08, 3)).astype(f32)
+    ambient, kd, ks = (f32(v) for v in (rng.uniform(0.25, 0.4), rng.uniform(0.6, 0.8), rng.uniform(0.15, 0.35)))
+    blotch = cv2.resize(rng.normal(0.0, 1.0, (max(height // 48, 2), max(width // 48, 2))).astype(f32),
+                        (width, height), interpolation=cv2.INTER_CUBIC).ravel()[pix]
+    albedo = ((f32(0.9) + f32(0.1) * prof) * (f32(1.0) + f32(0.04) * blotch))[:, None] * tone
+    shade = albedo * (ambient + kd * diffuse)[:, None] + f32(255.0) * ks * spec[:, None]
 
     img = _background(rng, height, width).reshape(-1, 3)
     mask = np.zeros(height * width, bool)

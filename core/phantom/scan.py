@@ -107,16 +107,22 @@ def splat_samples(col: np.ndarray, row: np.ndarray, depth: np.ndarray, jac: np.n
     bw, bh = c1 - c0 + 1, r1 - r0 + 1
     order = np.argsort(depth, kind="stable")            # far first: within a pass, nearest writes last
     ic, ir, cs, rs, ds = ic[order] - c0, ir[order] - r0, col[order] - c0, row[order] - r0, depth[order]
+    clipped = bool(ic.min() < k or ir.min() < k or ic.max() + k >= bw or ir.max() + k >= bh)
     zbuf = np.full(bh * bw, -np.inf)
     win = np.full(bh * bw, -1, np.int64)
     offs = [(dx, dy) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dx * dx + dy * dy <= (radius_px + 0.5) ** 2]
     offs.sort(key=lambda o: o[0] * o[0] + o[1] * o[1])
     r2 = radius_px * radius_px
+    fc, fr = (cs - ic).astype(np.float32), (rs - ir).astype(np.float32)   # in [-0.5, 0.5]
+    base = ir * bw + ic
     for dx, dy in offs:
-        cx, cy = ic + dx, ir + dy
-        ok = (cx >= 0) & (cx < bw) & (cy >= 0) & (cy < bh) & ((cx - cs) ** 2 + (cy - rs) ** 2 <= r2)
-        sel = np.flatnonzero(ok)
-        pix = cy[sel] * bw + cx[sel]
+        sure = (abs(dx) + 0.5) ** 2 + (abs(dy) + 0.5) ** 2 <= r2          # inside whatever the fraction
+        ok = None if sure else (dx - fc) ** 2 + (dy - fr) ** 2 <= r2
+        if clipped:
+            inb = (ic + dx >= 0) & (ic + dx < bw) & (ir + dy >= 0) & (ir + dy < bh)
+            ok = inb if ok is None else ok & inb
+        sel = np.arange(len(ic)) if ok is None else np.flatnonzero(ok)
+        pix = base[sel] + (dy * bw + dx)
         take = ds[sel] > zbuf[pix] + depth_tol
         sel, pix = sel[take], pix[take]
         zbuf[pix] = ds[sel]

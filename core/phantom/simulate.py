@@ -69,7 +69,10 @@ class PhantomFinger:
     scans : tuple of 2 SimulatedScan, ``"scan-left"`` then ``"scan-right"``.
     photos : tuple of 3 SimulatedPhoto, ``"photo-frontal"``, ``"photo-left"``, ``"photo-right"``.
     contact : ContactSequence (rolling sequence; 8 sampled frames; pressure; ppi = 500).
-    timings_s : seconds spent per part (``"pattern"``, ``"scan-left"``, ..., ``"total"``).
+    timings_s : wall-clock seconds per part (``"pattern"``, ``"scan-left"``, ..., ``"total"``),
+        by ``time.perf_counter``.
+    cpu_s : CPU seconds of the process per part (``time.process_time``; on a shared machine
+        this, not the wall clock, says what one free core would take, if libraries ran one thread).
     """
 
     seed: int
@@ -84,6 +87,7 @@ class PhantomFinger:
     photos: tuple
     contact: ContactSequence
     timings_s: dict = field(default_factory=dict)
+    cpu_s: dict = field(default_factory=dict)
 
     def scan(self, name: str) -> SimulatedScan:
         """The scan called ``name``."""
@@ -132,12 +136,13 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
         raise InputError(f"unknown finger kind {kind!r}; use one of {[k.value for k in FingerKind]}") from exc
     if not (np.isfinite(pressure) and pressure > 0):
         raise InputError(f"pressure must be a positive number, got {pressure!r}")
-    t_start = time.perf_counter()
     timings: dict[str, float] = {}
+    cpu: dict[str, float] = {}
+    clock = _Clock(timings, cpu)
     rngs = dict(zip(PART_NAMES, (np.random.default_rng(s) for s in
                                  np.random.SeedSequence(int(seed)).spawn(len(PART_NAMES)))))
 
-    t0 = time.perf_counter()
+    clock.start("pattern")
     shape = sample_shape(kind, rngs["shape"])
     u_range, w_range = print_domain(shape)
     pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range,
@@ -146,22 +151,41 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     relief = float(rngs["relief"].uniform(lo, hi))
     surface = FingerSurface(shape, pattern, relief)
     minutiae = surface.minutiae_3d()
-    timings["pattern"] = time.perf_counter() - t0
 
     scans = []
     for name in SCAN_SIDES:
-        t0 = time.perf_counter()
+        clock.start(name)
         scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm))
-        timings[name] = time.perf_counter() - t0
     photos = []
     for name in PHOTO_VIEWS:
-        t0 = time.perf_counter()
+        clock.start(name)
         photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size))
-        timings[name] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    clock.start("contact")
     contact = simulate_rolling(surface, rngs["contact"], n_frames=profile.contact_frames, pressure=pressure,
                                size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm)
-    timings["contact"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_start
+    clock.stop()
     return PhantomFinger(int(seed), kind, profile, shape, pattern, surface, relief, minutiae,
-                         tuple(scans), tuple(photos), contact, timings)
+                         tuple(scans), tuple(photos), contact, timings, cpu)
+
+
+class _Clock:
+    """Wall and CPU time per named part, and their totals."""
+
+    def __init__(self, wall: dict, cpu: dict) -> None:
+        self.wall, self.cpu = wall, cpu
+        self.name: str | None = None
+        self.t0 = self.c0 = 0.0
+        self.start_wall, self.start_cpu = time.perf_counter(), time.process_time()
+
+    def start(self, name: str) -> None:
+        self.stop(total=False)
+        self.name, self.t0, self.c0 = name, time.perf_counter(), time.process_time()
+
+    def stop(self, total: bool = True) -> None:
+        if self.name is not None:
+            self.wall[self.name] = time.perf_counter() - self.t0
+            self.cpu[self.name] = time.process_time() - self.c0
+            self.name = None
+        if total:
+            self.wall["total"] = time.perf_counter() - self.start_wall
+            self.cpu["total"] = time.process_time() - self.start_cpu
