@@ -80,8 +80,10 @@ def zero_pole_orientation(u: np.ndarray, w: np.ndarray, cores, deltas) -> np.nda
 
 def orientation_field(u: np.ndarray, w: np.ndarray, *, cores, deltas, centre_mm: tuple[float, float],
                       arch_height: float, tip_curvature: float, perturbation: np.ndarray | None = None,
-                      perturbation_rad: float = 0.0, half_width_mm: float = 8.0) -> np.ndarray:
-    """Ridge orientation of a phantom pattern: zero-pole model + arch bow + tip arcs + perturbation.
+                      perturbation_rad: float = 0.0, half_width_mm: float = 8.0,
+                      side_arcs: float = 0.0, side_level_mm: float | None = None,
+                      shield_mm: float = 2.5) -> np.ndarray:
+    """Ridge orientation of a phantom pattern: zero-pole model + arch bow + tip and side arcs + perturbation.
 
     The extra terms are continuous single-valued angles, so they do not change the Poincare
     index anywhere: the singular points remain exactly the model's cores and deltas.
@@ -96,6 +98,12 @@ def orientation_field(u: np.ndarray, w: np.ndarray, *, cores, deltas, centre_mm:
         follow the tip's contour.
     perturbation : optional smooth field of the shape of ``u`` (RMS ~ 1), scaled by ``perturbation_rad``.
     half_width_mm : lateral scale of the arch and tip terms in mm.
+    side_arcs : slope (dimensionless) of the marginal ridges at the sides of the pad above
+        ``side_level_mm``: they follow the fingertip's contour down the sides (steep beside a
+        loop or a whorl), and give way to the transverse ridges of the base below that level.
+    side_level_mm : w (mm) of that transition, typically the deltas' level; default centre + 6 mm.
+    shield_mm : the side-arc term fades within about this distance of each singular point, so
+        the cores and deltas keep the zero-pole model's shape.
 
     Returns
     -------
@@ -113,6 +121,14 @@ def orientation_field(u: np.ndarray, w: np.ndarray, *, cores, deltas, centre_mm:
     # fingertip arcs: above the centre ridges descend toward both sides (tip contour)
     tip = tip_curvature / (1.0 + np.exp(np.clip((dw + 6.0) / 3.0, -50.0, 50.0)))
     extra += np.arctan(-tip * np.tanh(du))
+    if side_arcs:
+        level = wc + 6.0 if side_level_mm is None else side_level_mm
+        lift = 1.0 / (1.0 + np.exp(np.clip((np.asarray(w, float) - level) / 2.0, -50.0, 50.0)))
+        shield = np.ones(np.broadcast(np.asarray(u, float), np.asarray(w, float)).shape)
+        for su, sw in list(cores) + list(deltas):
+            shield = shield * (1.0 - np.exp(-((np.asarray(u, float) - su) ** 2 + (np.asarray(w, float) - sw) ** 2)
+                                            / (2.0 * shield_mm ** 2)))
+        extra = extra + np.arctan(-side_arcs * lift * shield * np.tanh(du))
     if perturbation is not None and perturbation_rad:
         extra += perturbation_rad * perturbation
     return np.mod(0.5 * two_theta + extra, np.pi)

@@ -60,6 +60,7 @@ _HEAL_SIGMA_PERIODS = 0.6  # Gabor sigma (periods) used to regrow the discs arou
 _HEAL_RADIUS_PERIODS = 0.6  # disc radius beyond half the pair's distance, in periods
 _HEAL_ITER = 5            # regrowth iterations of those discs
 _HEAL_ROUNDS = 1          # detect-and-heal rounds
+_SIDE_ARCS = (0.8, 1.8)   # range of the side-arc slope of patterns with deltas
 _SADDLE_PUSH = 0.3        # strength of the push away from the threshold at necks and gaps
 _BLUR_PERIODS = 0.2       # Gaussian blur (sigma, in periods) of the grown binary-like pattern
 _PROFILE_GAIN = 1.5       # ridges = 0.5 + 0.5 tanh(gain * r), r of unit local amplitude
@@ -203,6 +204,8 @@ class _Layout:
     tip_curvature: float
     perturbation_rad: float
     period_noise_amp: float
+    side_arcs: float
+    side_level_mm: float
 
 
 def draw_pattern_class(rng: np.random.Generator | int) -> PatternClass:
@@ -254,8 +257,17 @@ def _choose_layout(rng: np.random.Generator, pattern_class: PatternClass | None,
                   (uc + 5.0 + 2.5 * r[5], wc + 5.0 + 2.5 * r[2] + 1.5 * (r[1] - 0.5)))
     tip_curvature = 0.25 + 0.35 * rng.random()
     perturbation_rad = 0.12 + 0.10 * rng.random()
+    side = rng.random()
+    if deltas:
+        side_arcs = _SIDE_ARCS[0] + (_SIDE_ARCS[1] - _SIDE_ARCS[0]) * side
+        if pattern_class == PatternClass.TENTED_ARCH:
+            side_arcs *= 0.5
+        side_level = float(np.mean([d[1] for d in deltas])) - 0.5
+    else:
+        side_arcs = 0.3 * side
+        side_level = wc + 4.0
     return _Layout(pattern_class, (uc, wc), cores, deltas, arch_height, tip_curvature,
-                   perturbation_rad, 0.12)
+                   perturbation_rad, 0.12, side_arcs, side_level)
 
 
 def _orientation_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: int) -> np.ndarray:
@@ -264,7 +276,8 @@ def _orientation_on(layout: _Layout, u: np.ndarray, w: np.ndarray, fields_seed: 
     pert = smooth_random_field(np.random.default_rng(fields_seed), u, w)
     theta = orientation_field(u, w, cores=layout.cores, deltas=layout.deltas, centre_mm=layout.centre,
                               arch_height=layout.arch_height, tip_curvature=layout.tip_curvature,
-                              perturbation=pert, perturbation_rad=layout.perturbation_rad)
+                              perturbation=pert, perturbation_rad=layout.perturbation_rad,
+                              side_arcs=layout.side_arcs, side_level_mm=layout.side_level_mm)
     return np.ascontiguousarray(np.broadcast_to(theta, (w.shape[0], u.shape[1])))
 
 
