@@ -10,6 +10,7 @@ import tempfile
 from pathlib import Path
 
 TEMP_SUFFIX = ".tmp"
+FILE_MODE = 0o644
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -33,6 +34,7 @@ def atomic_writer(path: str | Path, mode: str = "wb"):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
     try:
+        os.chmod(tmp, FILE_MODE)  # mkstemp creates 0600; data files are meant to be shared
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()
