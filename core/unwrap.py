@@ -123,8 +123,10 @@ def _smooth_in_mask(z_map: np.ndarray, mask: np.ndarray, sx_px: float, sy_px: fl
     """Separable Gaussian normalised convolution of z over the mask (sigma in pixels per axis,
     0 = no smoothing along that axis); NaN-free output, 0 outside the mask."""
     m = mask & np.isfinite(z_map)
-    z = np.where(m, z_map, 0.0).astype(np.float64)
-    w = m.astype(np.float64)
+    # float32 is enough for the smoothing: z is taken relative to its mean inside the mask
+    zref = float(np.mean(z_map[m])) if m.any() else 0.0
+    z = np.where(m, z_map - zref, 0.0).astype(np.float32)
+    w = m.astype(np.float32)
 
     def kern(s):
         if s <= 0:
@@ -132,12 +134,12 @@ def _smooth_in_mask(z_map: np.ndarray, mask: np.ndarray, sx_px: float, sy_px: fl
         r = max(1, int(np.ceil(3 * s)))
         x = np.arange(-r, r + 1)
         k = np.exp(-0.5 * (x / s) ** 2)
-        return (k / k.sum())[:, None]
+        return (k / k.sum())[:, None].astype(np.float32)
 
     kx, ky = kern(sx_px), kern(sy_px)
     zs = cv2.sepFilter2D(z, -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
     ws = cv2.sepFilter2D(w, -1, kx, ky, borderType=cv2.BORDER_CONSTANT)
-    return np.where(m, zs / np.maximum(ws, 1e-12), 0.0)
+    return np.where(m, zs.astype(np.float64) / np.maximum(ws, 1e-6) + zref, 0.0)
 
 
 def _axis_border_distance(mask: np.ndarray, axis: int) -> np.ndarray:
@@ -154,7 +156,7 @@ def _axis_border_distance(mask: np.ndarray, axis: int) -> np.ndarray:
 
 
 def border_aware_gradients(z_map: np.ndarray, mask: np.ndarray, pitch_mm: float,
-                           smooth_mm: float = DEFAULT_SMOOTH_MM, levels: int = 4):
+                           smooth_mm: float = DEFAULT_SMOOTH_MM, levels: int = 3):
     """Eq. (grad) on the smoothed depth map, with less smoothing across a nearby mask border.
 
     Smoothing inside the mask is one-sided at the border, which flattens the steep flanks of a
@@ -215,12 +217,18 @@ def unfolding_centre(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, pitch_mm:
     -------
     (2,) int64, (col, row).
     """
-    mag = np.hypot(gx, gy)
+    mag = np.hypot(gx, gy).astype(np.float32)
     if smooth_mm > 0:
-        sigma = smooth_mm / pitch_mm
-        wgt = cv2.GaussianBlur(mask.astype(np.float64), (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-        mag = cv2.GaussianBlur(np.where(mask, mag, 0.0), (0, 0), sigma,
-                               borderType=cv2.BORDER_CONSTANT) / np.maximum(wgt, 1e-12)
+        # the smoothed magnitude is smooth: compute it at a quarter of the resolution
+        f = 4 if min(mask.shape) >= 16 else 1
+        hs, ws = -(-mask.shape[0] // f), -(-mask.shape[1] // f)
+        pad = ((0, hs * f - mask.shape[0]), (0, ws * f - mask.shape[1]))
+        mm = np.pad(mask, pad).reshape(hs, f, ws, f).mean(axis=(1, 3)).astype(np.float32)
+        ms = np.pad(np.where(mask, mag, 0), pad).reshape(hs, f, ws, f).mean(axis=(1, 3)).astype(np.float32)
+        sigma = smooth_mm / pitch_mm / f
+        wgt = cv2.GaussianBlur(mm, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+        small = cv2.GaussianBlur(ms, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT) / np.maximum(wgt, 1e-12)
+        mag = cv2.resize(small, (ws * f, hs * f), interpolation=cv2.INTER_LINEAR)[:mask.shape[0], :mask.shape[1]]
     inner = mask
     r = int(round(margin_mm / pitch_mm))
     if r > 0:

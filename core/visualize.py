@@ -46,6 +46,9 @@ MIN_NEIGHBOURS = 4
 MIN_VALID_FRACTION = 0.5
 
 _VIEW = np.array([0.0, 0.0, 1.0])  # unit vector from the surface toward the viewer
+#: The moment grids are filtered in float32 (4x faster than float64); the moments are taken
+#: about the group's centroid, so the rounding error stays below 0.1 % of the covariance.
+_FILTER_DTYPE = np.float32
 
 
 # ----------------------------------------------------------------------------------------------
@@ -135,7 +138,7 @@ def local_depth(cloud, radius_mm: float = DEFAULT_RADIUS_MM, *, method: str = "a
     radius_mm : neighbourhood radius r (mm), the ball ``||x - p|| < r`` of eq. (def_X).
     method : "grid" (fast, disc filters in normal-aligned frames), "exact" (KD-tree radius query)
         or "auto" ("grid" unless the cloud is not a height field along z and has no normals).
-    cell_mm : grid pitch of the "grid" method (default ``radius_mm / 4``).
+    cell_mm : grid pitch of the "grid" method (default ``radius_mm / 3``).
     bin_deg : angular size of the normal-direction groups of the "grid" method (degrees).
 
     Returns
@@ -160,7 +163,7 @@ def local_depth(cloud, radius_mm: float = DEFAULT_RADIUS_MM, *, method: str = "a
         raise PointCloudError("the cloud is not a height field seen from +z and has no normals: "
                               "use method='exact' or give the cloud normals")
     if method == "grid":
-        count, m, normals = _grid_pca(points, coarse, radius_mm, cell_mm or radius_mm / 4.0, bin_deg)
+        count, m, normals = _grid_pca(points, coarse, radius_mm, cell_mm or radius_mm / 3.0, bin_deg)
     else:
         count, m, normals = _pca_from_sums(_exact_sums(points, radius_mm))
     orient = coarse if coarse is not None else np.broadcast_to(_VIEW, points.shape)
@@ -299,15 +302,11 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
     flat = ij[:, 1] * w + ij[:, 0]
     cnt = np.bincount(flat, minlength=w * h)
     zmean = np.bincount(flat, weights=points[:, 2], minlength=w * h) / np.maximum(cnt, 1)
-    zmax = np.full(w * h, -np.inf)
-    zmin = np.full(w * h, np.inf)
-    np.maximum.at(zmax, flat, points[:, 2])
-    np.minimum.at(zmin, flat, points[:, 2])
+    zvar = np.bincount(flat, weights=points[:, 2] ** 2, minlength=w * h) / np.maximum(cnt, 1) - zmean ** 2
     occupied = cnt > 0
-    # A height field has, per cell, a z spread of at most pitch * tan(max slope); two layers of a
-    # closed surface (front and back of a finger) are several millimetres apart.
-    spread = (zmax - zmin)[occupied]
-    if np.mean(spread > max(3.0, 40 * pitch)) > 0.01:
+    # A height field has, per cell, a z spread below pitch * tan(max slope) (~3.4 mm at 85 deg
+    # and pitch 0.3 mm, a std of ~1 mm); the front and back of a closed finger are 8-20 mm apart.
+    if np.mean(zvar[occupied] > 2.5 ** 2) > 0.01:
         return None
     zgrid = _fill_nearest(zmean.reshape(h, w), occupied.reshape(h, w))
     zgrid = cv2.GaussianBlur(zgrid, (0, 0), 0.7)
@@ -397,20 +396,21 @@ def _disc_kernel(radius_mm: float, cell_mm: float, supersample: int = 8) -> np.n
 
 
 def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
-    """Neighbourhood sums with disc filters, per normal-direction group in its tangent frame.
+    """Neighbourhood centroids and PCA normals with disc filters, per normal-direction group.
 
     For each group of points whose coarse normals fall in one direction bin: rotate the group and
-    its surroundings (points of adjacent bins within ``r`` of the group in the rotated plane)
-    so the bin direction is +z, accumulate the 10 moment channels on a grid of pitch
-    ``cell_mm``, filter with a disc of radius ``r``, and sample bilinearly at the group's points.
-    The sums are converted to offsets from each point and reduced to a centroid and a PCA normal
-    in the rotated frame (well conditioned there), which are rotated back.
+    its surroundings (points of adjacent bins near the group) so that the bin direction is +z,
+    accumulate the 10 moment channels (count, x, y, z and their 6 products) on a grid of pitch
+    ``cell_mm`` in that tangent frame, filter with a disc of radius ``r``, and reduce the sums of each
+    occupied cell to a centroid and a PCA normal (eqs. def_c, def_n). A point takes the values
+    of its cell: its neighbourhood is the ball around the cell's centre, at most half a cell
+    (r / 6 by default) away from the point.
 
     Returns count (N,), ``c - p`` (N, 3) and unit normals (N, 3), as :func:`_pca_from_sums`.
     """
     n = len(points)
     ids, centres = _direction_bins(coarse, bin_deg)
-    order = np.argsort(ids, kind="stable")
+    order = np.argsort(ids.astype(np.int16) if ids.max() < 32000 else ids, kind="stable")
     sorted_ids = ids[order]
     present = np.unique(sorted_ids)
     starts = np.searchsorted(sorted_ids, present, side="left")
@@ -418,74 +418,70 @@ def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
     slot = {int(b): (int(a), int(e)) for b, a, e in zip(present, starts, stops)}
     cos_adj = np.cos(np.radians(1.6 * bin_deg))
     kernel = _disc_kernel(radius_mm, cell_mm)
+    halo = kernel.shape[0] // 2
+    pts_t = np.ascontiguousarray(points[order].T)          # (3, N), rows contiguous, bin order
+    # coarse cells (view plane) pre-select the surroundings of a group: a neighbour
+    # within r of a point is in the point's coarse cell (pitch r) or one of the 8 around it
+    cpitch = radius_mm
+    cx = np.floor((pts_t[0] - pts_t[0].min()) / cpitch).astype(np.int64)
+    cy = np.floor((pts_t[1] - pts_t[1].min()) / cpitch).astype(np.int64)
+    cw, ch = int(cx.max()) + 1, int(cy.max()) + 1
+    cell_sorted = cy * cw + cx
+    cross = np.ones((3, 3), np.uint8)
     counts = np.empty(n)
-    offsets = np.empty((n, 3))
-    normals_out = np.empty((n, 3))
+    offsets = np.empty((3, n))
+    normals_out = np.empty((3, n))
     for b in present:
         a, e = slot[int(b)]
-        own = order[a:e]
-        near = [bb for bb in present if centres[bb] @ centres[b] >= cos_adj and bb != b]
-        others = np.concatenate([order[slot[int(bb)][0]:slot[int(bb)][1]] for bb in near]) if near \
-            else np.empty(0, np.int64)
+        m_own = e - a
         rot = _rotation_to_z(centres[b])
-        origin = points[own].mean(axis=0)
-        q_own = (points[own] - origin) @ rot.T
-        lo = q_own[:, :2].min(axis=0) - radius_mm - 2 * cell_mm
-        hi = q_own[:, :2].max(axis=0) + radius_mm + 2 * cell_mm
-        if len(others):
-            q_oth = (points[others] - origin) @ rot.T
-            # keep surroundings facing the same way, inside the dilated occupancy of the group
-            keep = np.all((q_oth[:, :2] >= lo) & (q_oth[:, :2] <= hi), axis=1)
-            q_oth = q_oth[keep]
+        origin = pts_t[:, a:e].sum(axis=1) / m_own
+        near = [bb for bb in present if centres[bb] @ centres[b] >= cos_adj and bb != b]
+        if near:
+            cmask = np.zeros(cw * ch, np.uint8)
+            cmask[cell_sorted[a:e]] = 1
+            cmask = cv2.dilate(cmask.reshape(ch, cw), cross).ravel().view(bool)
+            parts = [np.arange(a, e)]
+            for bb in near:
+                a2, e2 = slot[int(bb)]
+                parts.append(a2 + np.flatnonzero(cmask[cell_sorted[a2:e2]]))
+            cand = np.concatenate(parts)
+            q = rot @ (pts_t[:, cand] - origin[:, None])
         else:
-            q_oth = np.empty((0, 3))
-        w, h = (np.floor((hi - lo) / cell_mm).astype(np.int64) + 1)
-        own_ij = np.floor((q_own[:, :2] - lo) / cell_mm).astype(np.int64)
-        if len(q_oth):
-            oth_ij = np.floor((q_oth[:, :2] - lo) / cell_mm).astype(np.int64)
-            occ = np.zeros((h, w), np.uint8)
-            occ[own_ij[:, 1], own_ij[:, 0]] = 1
-            occ = cv2.dilate(occ, (kernel > 0).astype(np.uint8), borderType=cv2.BORDER_CONSTANT,
-                             borderValue=0)
-            keep = occ[oth_ij[:, 1], oth_ij[:, 0]] > 0
-            q_all = np.concatenate([q_own, q_oth[keep]])
-            ij = np.concatenate([own_ij, oth_ij[keep]])
-        else:
-            q_all, ij = q_own, own_ij
-        flat = ij[:, 1] * w + ij[:, 0]
-        x, y, z = q_all[:, 0], q_all[:, 1], q_all[:, 2]
-        chans = (None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)
-        grid = np.empty((h, w, 10))
-        for c, wt in enumerate(chans):
-            grid[:, :, c] = np.bincount(flat, weights=wt, minlength=w * h).reshape(h, w)
-        filt = np.empty_like(grid)
-        for c in range(10):
-            filt[:, :, c] = cv2.filter2D(grid[:, :, c], -1, kernel, borderType=cv2.BORDER_CONSTANT)
-        fx = (q_own[:, 0] - lo[0]) / cell_mm - 0.5
-        fy = (q_own[:, 1] - lo[1]) / cell_mm - 0.5
-        s = _bilinear(filt, fx, fy)                      # sums of q over the disc of each point
-        cnt = s[:, 0]
-        sq = s[:, 1:4]
-        # offsets from the point: sum(x - p) = S1 - cnt p ; sum((x-p)(x-p)^T) = S2 - p S1^T - S1 p^T + cnt p p^T
-        px, py, pz = q_own[:, 0], q_own[:, 1], q_own[:, 2]
-        s1x, s1y, s1z = sq[:, 0], sq[:, 1], sq[:, 2]
-        local = np.empty((len(own), 10))
-        local[:, 0] = cnt
-        local[:, 1] = s1x - cnt * px
-        local[:, 2] = s1y - cnt * py
-        local[:, 3] = s1z - cnt * pz
-        local[:, 4] = s[:, 4] - 2 * px * s1x + cnt * px * px
-        local[:, 5] = s[:, 5] - px * s1y - py * s1x + cnt * px * py
-        local[:, 6] = s[:, 6] - px * s1z - pz * s1x + cnt * px * pz
-        local[:, 7] = s[:, 7] - 2 * py * s1y + cnt * py * py
-        local[:, 8] = s[:, 8] - py * s1z - pz * s1y + cnt * py * pz
-        local[:, 9] = s[:, 9] - 2 * pz * s1z + cnt * pz * pz
-        count, m, normals = _pca_from_sums(local)
-        # back to the cloud frame (q = rot (x - origin), so vectors map back by rot^T)
-        counts[own] = count
-        offsets[own] = m @ rot
-        normals_out[own] = normals @ rot
-    return counts, offsets, normals_out
+            q = rot @ (pts_t[:, a:e] - origin[:, None])
+        qx, qy, qz = q[0], q[1], q[2]
+        lox = qx[:m_own].min() - (halo + 1) * cell_mm
+        loy = qy[:m_own].min() - (halo + 1) * cell_mm
+        w = int((qx[:m_own].max() + (halo + 1) * cell_mm - lox) / cell_mm) + 1
+        h = int((qy[:m_own].max() + (halo + 1) * cell_mm - loy) / cell_mm) + 1
+        ix = ((qx - lox) * (1.0 / cell_mm)).astype(np.int64)     # >= 0 for own points
+        iy = ((qy - loy) * (1.0 / cell_mm)).astype(np.int64)
+        if near:
+            inb = (qx >= lox) & (ix < w) & (qy >= loy) & (iy < h)
+            if not inb.all():
+                keep = np.flatnonzero(inb)
+                ix, iy, qx, qy, qz = ix[keep], iy[keep], qx[keep], qy[keep], qz[keep]
+        flat = iy * w + ix
+        ncell = w * h
+        occupied = np.flatnonzero(np.bincount(flat[:m_own], minlength=ncell))
+        compact = np.zeros(ncell, np.int64)
+        compact[occupied] = np.arange(len(occupied))
+        sums = np.empty((len(occupied), 10))
+        ker = kernel.astype(_FILTER_DTYPE)
+        x, y, z = qx, qy, qz
+        for c, wt in enumerate((None, x, y, z, x * x, x * y, x * z, y * y, y * z, z * z)):
+            g = np.bincount(flat, weights=wt, minlength=ncell).astype(_FILTER_DTYPE).reshape(h, w)
+            sums[:, c] = cv2.filter2D(g, -1, ker, borderType=cv2.BORDER_CONSTANT).ravel()[occupied]
+        cell = flat[:m_own]
+        cnt, cen, nrm = _pca_from_sums(sums)            # centroid c in the tangent frame
+        ci = compact[cell]
+        counts[a:e] = cnt[ci]
+        cen_t = cen[ci].T                                  # (3, m_own)
+        offsets[:, a:e] = rot.T @ (cen_t - q[:, :m_own])   # c - p, back in the cloud frame
+        normals_out[:, a:e] = rot.T @ nrm[ci].T
+    inv = np.empty(n, np.int64)
+    inv[order] = np.arange(n)
+    return counts[inv], offsets[:, inv].T, normals_out[:, inv].T
 
 
 
@@ -595,11 +591,12 @@ def visualize(cloud, radius_mm: float = DEFAULT_RADIUS_MM, ppi: float = DEFAULT_
                               "the cloud is seen edge-on or from behind; rotate it")
     pitch = MM_PER_INCH / ppi
     grey_pt = normalise_depth(ld.depth, visible)
-    pv = points[visible]
-    x0 = pv[:, 0].min() - margin_px * pitch
-    y0 = pv[:, 1].max() + margin_px * pitch
-    col = np.rint((pv[:, 0] - x0) / pitch).astype(np.int64)
-    row = np.rint((y0 - pv[:, 1]) / pitch).astype(np.int64)
+    sel = np.flatnonzero(visible)
+    px, py, pz = (points[sel, k] for k in range(3))
+    x0 = px.min() - margin_px * pitch
+    y0 = py.max() + margin_px * pitch
+    col = np.rint((px - x0) * (1.0 / pitch)).astype(np.int64)
+    row = np.rint((y0 - py) * (1.0 / pitch)).astype(np.int64)
     w = int(col.max()) + margin_px + 1
     h = int(row.max()) + margin_px + 1
     if w * h > 6e7:
@@ -608,17 +605,17 @@ def visualize(cloud, radius_mm: float = DEFAULT_RADIUS_MM, ppi: float = DEFAULT_
     flat = row * w + col
     # z-buffer: keep, per pixel, the points near the front-most one
     zfront = np.full(w * h, -np.inf)
-    np.maximum.at(zfront, flat, pv[:, 2])
-    front = pv[:, 2] >= zfront[flat] - zbuffer_mm
-    flat = flat[front]
+    np.maximum.at(zfront, flat, pz)
+    front = np.flatnonzero(pz >= zfront[flat] - zbuffer_mm)
+    if len(front) < len(sel):
+        sel, flat, px, py, pz = sel[front], flat[front], px[front], py[front], pz[front]
     cnt = np.bincount(flat, minlength=w * h).astype(np.float64)
     observed = (cnt > 0).reshape(h, w)
-    chans = [grey_pt[visible][front], pv[front, 0], pv[front, 1], pv[front, 2],
-             *ld.normals[visible][front].T]
-    stack = np.empty((h, w, len(chans)))
-    for c, values in enumerate(chans):
-        stack[:, :, c] = (np.bincount(flat, weights=values, minlength=w * h)
-                          / np.maximum(cnt, 1)).reshape(h, w)
+    inv_cnt = 1.0 / np.maximum(cnt, 1)
+    nrm_pts = ld.normals[sel]
+    chans = (grey_pt[sel], px, py, pz, nrm_pts[:, 0], nrm_pts[:, 1], nrm_pts[:, 2])
+    stack = np.stack([np.bincount(flat, weights=c, minlength=w * h) * inv_cnt for c in chans],
+                     axis=-1).reshape(h, w, len(chans))
     mask = finger_mask(observed, close_px=max(1, int(round(close_mm / pitch))))
     stack = fill_holes(stack, observed, mask)
     nrm = stack[:, :, 4:7]
@@ -662,9 +659,11 @@ def finger_mask(observed: np.ndarray, close_px: int = 6) -> np.ndarray:
 
 
 def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Fill ``region & ~known`` by linear interpolation (the paper's "interpolation"): piecewise
-    linear over a Delaunay triangulation of the known pixels that border the gaps (exact for
-    linear fields), nearest known value where a gap is not enclosed by them.
+    """Fill ``region & ~known`` by linear interpolation (the paper's "interpolation").
+
+    Gaps of up to 4 pixels take the mean of their known 8-neighbours; larger holes are filled
+    piecewise linearly over a Delaunay triangulation of the known pixels around them (exact for
+    linear fields); what neither reaches takes the nearest known value.
 
     Parameters
     ----------
@@ -684,18 +683,36 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
     todo = region & ~have
     if not todo.any() or not have.any():
         return out
-    # the known pixels within 2 pixels of a gap carry all the information linear interpolation uses
-    gap = cv2.dilate(todo.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    rim = have & gap
-    ry, rx = np.nonzero(rim)
     ty, tx = np.nonzero(todo)
     filled = np.full((len(ty), out.shape[2]), np.nan)
-    if len(ry) >= 3:
-        try:
-            interp = LinearNDInterpolator(np.stack([rx, ry], 1).astype(np.float64), out[ry, rx])
-            filled = interp(np.stack([tx, ty], 1).astype(np.float64))
-        except Exception:  # degenerate rim (collinear): fall back to nearest below
-            pass
+    # isolated gaps (a few pixels, e.g. sampling dropout on the flanks): mean of the known
+    # 8-neighbours, which is linear interpolation when they surround the gap
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(todo.astype(np.uint8), connectivity=8)
+    small_lab = stats[:, cv2.CC_STAT_AREA] <= 4
+    small_lab[0] = False
+    is_small = small_lab[labels[ty, tx]]
+    if is_small.any():
+        box = np.ones((3, 3))
+        wk = cv2.filter2D(have.astype(np.float64), -1, box, borderType=cv2.BORDER_CONSTANT)
+        sy, sx = ty[is_small], tx[is_small]
+        ok = wk[sy, sx] > 0
+        for c in range(out.shape[2]):
+            acc = cv2.filter2D(np.where(have, out[:, :, c], 0.0), -1, box, borderType=cv2.BORDER_CONSTANT)
+            filled[np.flatnonzero(is_small)[ok], c] = acc[sy[ok], sx[ok]] / wk[sy[ok], sx[ok]]
+    big = ~is_small
+    if big.any():
+        # larger holes: piecewise linear over a Delaunay triangulation of their rims
+        gap = np.zeros(todo.shape, np.uint8)
+        gap[ty[big], tx[big]] = 1
+        gap = cv2.dilate(gap, np.ones((5, 5), np.uint8)) > 0
+        ry, rx = np.nonzero(have & gap)
+        if len(ry) >= 3:
+            jitter = np.random.default_rng(0).uniform(-1e-3, 1e-3, (len(ry), 2))
+            try:
+                interp = LinearNDInterpolator(np.stack([rx, ry], 1) + jitter, out[ry, rx])
+                filled[big] = interp(np.stack([tx[big], ty[big]], 1).astype(np.float64))
+            except Exception:  # degenerate rim (collinear): nearest below
+                pass
     miss = ~np.all(np.isfinite(filled), axis=1)
     if miss.any():
         _, (iy, ix) = distance_transform_edt(~have, return_indices=True)
