@@ -592,13 +592,13 @@ def _as_rng(rng) -> np.random.Generator:
     raise InputError(f"rng must be a numpy Generator or an int seed, got {type(rng).__name__}")
 
 
-def _check_range(name: str, r) -> tuple[float, float]:
+def _check_range(name: str, r, *, allow_equal: bool = False) -> tuple[float, float]:
     try:
         a, b = float(r[0]), float(r[1])
     except (TypeError, ValueError, IndexError) as exc:
         raise InputError(f"{name} must be a (min, max) pair of numbers, got {r!r}") from exc
-    if not (np.isfinite(a) and np.isfinite(b) and b > a):
-        raise InputError(f"{name} must be finite with min < max, got {r!r}")
+    if not (np.isfinite(a) and np.isfinite(b) and (b > a or (allow_equal and b == a))):
+        raise InputError(f"{name} must be finite with min {'<=' if allow_equal else '<'} max, got {r!r}")
     return a, b
 
 
@@ -609,14 +609,25 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
                            minutia_density: float = 1.0) -> RidgePattern:
     """Generate a phantom ridge pattern with its true minutiae, deterministic by seed.
 
-    Ridges are grown SFinGe-style: random seeds are filtered iteratively by a bank of Gabor
-    filters (16 orientations interpolated, two periods blended per pixel) tuned to the local
-    orientation and period, clipping after each pass. The growth runs on an internal grid of
-    pitch ``period_range_mm[0] / 6`` (independent of ``pixel_mm``) that extends 1.5 mm beyond
-    the domain. The grown binary-like pattern is blurred (sigma 0.2 period), normalised to unit
-    local amplitude, resampled (bicubic) to the output grid and mapped through
-    ``0.5 + 0.5 tanh(1.5 r)``: a smooth, nearly sinusoidal profile (about 92 % of its energy in
-    the fundamental band, 1 % at the third harmonic), strictly inside (0, 1).
+    1. Orientation: Sherlock-Monro zero-pole model of the class's cores and deltas (placed
+       relative to ``core_mm``), plus single-valued terms (arch bow, fingertip arcs, marginal
+       side arcs above the deltas, a smooth random perturbation) that leave the Poincare index
+       unchanged. Period: a smooth map inside ``period_range_mm``, larger toward the base and at
+       the sides.
+    2. Ridges are grown SFinGe-style (Cappelli et al.): random +-1 seeds are filtered
+       iteratively by a bank of Gabor filters (16 orientations interpolated, two periods
+       blended per pixel) tuned to the local orientation and period, amplified and clipped
+       after each pass. The growth runs on an internal grid of pitch ``period_range_mm[0] / 6``
+       (independent of ``pixel_mm``) extending 1.5 mm beyond the domain.
+    3. Breaks, dots, short spurs, bridges and small lakes (pairs of minutiae closer than about
+       a period) are healed by regrowing a disc around them with a more selective filter; thin
+       necks and gaps are pushed away from the threshold without changing the topology.
+    4. The grown binary-like pattern is blurred (sigma 0.2 period), normalised to unit local
+       amplitude, resampled (bicubic) to the output grid and mapped through
+       ``0.5 + 0.5 tanh(1.5 r)``: a smooth, nearly sinusoidal profile (over 90 % of its energy
+       in the fundamental band, about 1 % at the third harmonic), strictly inside (0, 1).
+    5. True minutiae: :func:`extract_minutiae` of ``ridges > 0.5`` (on a grid of at most
+       0.05 mm), not within 0.6 mm of the border.
 
     Parameters
     ----------
@@ -627,10 +638,12 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     core_mm : (u, w) of the (upper) core, or of the arch's summit; default: the middle of the u
         range and 40 % of the w range from the tip, jittered by 0.5 mm.
     pattern_class : class, or None to draw it with :data:`CLASS_FREQUENCIES`.
-    period_range_mm : (min, max) ridge period, mm.
-    pixel_mm : output grid pitch, mm.
-    minutia_density : relative minutia density; 1 gives about 0.2-0.35 minutiae per mm^2, more
-        gives more (more growth seeds), less fewer. Must be > 0.
+    period_range_mm : (min, max) ridge period, mm (min == max gives a constant period).
+    pixel_mm : output grid pitch, mm (at most half the shortest period).
+    minutia_density : relative minutia density, > 0; 1 gives about 0.2-0.35 minutiae per mm^2
+        (0.25-0.29 over a whole 34 x 44 mm skin domain); 2 gives about 0.45, 4 about 0.5 and it
+        saturates near 0.55; 0.5 gives about 0.21, 0.25 about 0.17 (the floor). Less selective
+        Gabor filters and more seeds leave more minutiae, and beyond 2 also fewer iterations.
 
     Returns
     -------
@@ -644,7 +657,7 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     gen = _as_rng(rng)
     u0, u1 = _check_range("u_range_mm", u_range_mm)
     w0, w1 = _check_range("w_range_mm", w_range_mm)
-    pmin, pmax = _check_range("period_range_mm", period_range_mm)
+    pmin, pmax = _check_range("period_range_mm", period_range_mm, allow_equal=True)
     if pmin <= 0:
         raise InputError(f"period_range_mm must be positive, got {period_range_mm!r}")
     if not (np.isfinite(pixel_mm) and pixel_mm > 0):
@@ -674,7 +687,7 @@ def generate_ridge_pattern(rng: np.random.Generator | int, *, u_range_mm: tuple[
     gwv = gw0 + g * np.arange(gh_n)
     theta_g = _orientation_on(layout, gu, gwv, fields_seed)
     per_g = _period_on(layout, gu, gwv, fields_seed, (pmin, pmax), half_width)
-    t_g = (per_g - pmin) / (pmax - pmin)
+    t_g = (per_g - pmin) / (pmax - pmin) if pmax > pmin else np.zeros_like(per_g)
 
     area_mm2 = (gu[-1] - gu[0]) * (gwv[-1] - gwv[0])
     n_seeds = max(1, int(round(_SEEDS_PER_MM2 * minutia_density * area_mm2)))
