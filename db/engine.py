@@ -178,12 +178,12 @@ class Database:
 
     @contextlib.contextmanager
     def read_session(self) -> Iterator[Session]:
-        """A read-only unit of work (on SQLite it does not take the write lock)."""
+        """A read-only unit of work (on SQLite it does not take the write lock).
+
+        Objects loaded in it stay readable after the block (closed, not expired).
+        """
         with self._read_factory() as session:
-            try:
-                yield session
-            finally:
-                session.rollback()
+            yield session
 
     def close(self) -> None:
         self.engine.dispose()

@@ -387,3 +387,78 @@ def is_export(folder: str | os.PathLike) -> bool:
     """True when ``folder`` is an fpstation export (see docs/formats/export.md), not a session."""
     return (Path(folder) / "export.json").is_file()
 
+
+
+# --------------------------------------------------------------------------------------------
+# Stage 2 for stored scans: the generic unwrapped image of each scan (for the export's templates)
+# --------------------------------------------------------------------------------------------
+
+UNWRAP_STAGE = "unwrap-generic"
+UNWRAPPED_SUBTYPE = "unwrapped-3d"
+
+
+def unwrap_scans(database: Database, *, session_uid: str | None = None, radius_mm: float = 0.15,
+                 ppi: float = 500.0, progress: Callable[[str], None] | None = None) -> dict:
+    """Store the generic unwrapped image of every scan that has none yet (one run per scan).
+
+    Each scan gets a ``pipeline_run`` (stage ``unwrap-generic``, the installed code version, the
+    parameters, duration, status) and, when it succeeds, an ``image`` artifact (PNG at ``ppi``,
+    subtype ``unwrapped-3d``) and its ``other`` sidecar artifact (npz: ``mask``, ``position_map`` in
+    the scan's frame, mm). A scan the pipeline cannot unwrap gives a ``failed`` run with the error.
+    Returns counts ``{"unwrapped": n, "failed": m}``.
+    """
+    import numpy as np
+
+    from core.io.image_io import encode_image
+    from core.io.pointcloud_io import parse_point_cloud
+    from core.npzfile import npz_bytes
+    from core.version import __version__
+    from core.views import generic_view
+    from core.errors import FpstationError
+
+    say = progress or (lambda _msg: None)
+    with database.read_session() as s:
+        done = select(Artifact.source_capture_id).where(Artifact.kind == "image",
+                                                        Artifact.subtype == UNWRAPPED_SUBTYPE,
+                                                        Artifact.source_capture_id.is_not(None))
+        stmt = (select(CaptureRecord.id, CaptureRecord.finger_id, CaptureRecord.step,
+                       CaptureRecord.blob_sha256, EnrollmentSession.uid)
+                .join(EnrollmentSession, EnrollmentSession.id == CaptureRecord.session_id)
+                .where(CaptureRecord.modality == "scan-3d", CaptureRecord.superseded.is_(False),
+                       EnrollmentSession.status == "complete", CaptureRecord.id.not_in(done))
+                .order_by(CaptureRecord.id))
+        if session_uid is not None:
+            stmt = stmt.where(EnrollmentSession.uid == session_uid)
+        todo = s.execute(stmt).all()
+    counts = {"unwrapped": 0, "failed": 0}
+    parameters = {"radius_mm": radius_mm, "ppi": ppi, "frame": "cloud"}
+    for capture_id, finger_id, step, sha, uid in todo:
+        run = start_run(database, UNWRAP_STAGE, __version__, session_uid=uid, finger_id=finger_id,
+                        parameters=parameters)
+        start = time.perf_counter()
+        try:
+            cloud = parse_point_cloud(database.blobs.read_bytes(sha), "ply", name=f"scan {sha}")
+            rendering = generic_view(cloud, radius_mm=radius_mm, ppi=ppi)
+            image = rendering.unwrapped.image
+            png = encode_image(image.pixels, "png", ppi=image.ppi)
+            sidecar = npz_bytes({
+                "mask": image.foreground,
+                "position_map": rendering.positions_in_cloud_frame(image.position_map)
+                .astype(np.float32),
+                "ppi": np.array([image.ppi], np.float64)})
+        except FpstationError as exc:
+            finish_run(database, run, status="failed", error_message=str(exc),
+                       duration_s=time.perf_counter() - start)
+            counts["failed"] += 1
+            say(f"{uid} {step}: cannot unwrap: {exc}")
+            continue
+        art = store_artifact(database, finger_id, "image", f"unwrapped-{step}", png,
+                             media="image/png", subtype=UNWRAPPED_SUBTYPE, ppi=image.ppi,
+                             pipeline_run_id=run, source_capture_id=capture_id)
+        store_artifact(database, finger_id, "other", f"unwrapped-{step}-maps", sidecar,
+                       media="application/x-npz", subtype="unwrap-sidecar", pipeline_run_id=run,
+                       source_capture_id=capture_id, source_artifact_id=art)
+        finish_run(database, run, duration_s=time.perf_counter() - start)
+        counts["unwrapped"] += 1
+        say(f"{uid} {step}: unwrapped {image.shape[1]} x {image.shape[0]} px")
+    return counts

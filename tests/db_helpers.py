@@ -96,12 +96,25 @@ def tiny_ply(seed: int, n: int = 8) -> bytes:
     return ply_bytes(PointCloud(rng.normal(0, 5, (n, 3))))
 
 
+def ridged_ply(seed: int, n: int = 80) -> bytes:
+    """A small curved patch (8 x 8 mm) with ridges 0.45 mm apart, dense enough to unwrap."""
+    import numpy as np
+
+    from core.io.pointcloud_io import ply_bytes
+    from core.pointcloud import PointCloud
+    u, v = np.meshgrid(np.linspace(-4, 4, n), np.linspace(-4, 4, n))
+    z = -0.03 * (u ** 2 + v ** 2) + 0.03 * np.cos(2 * np.pi * (u + 0.01 * seed) / 0.45)
+    return ply_bytes(PointCloud(np.c_[u.ravel(), v.ravel(), z.ravel()]))
+
+
 def make_session(folder: Path, *, seed: int = 1, subject: str | None = None,
                  fingers: tuple[int, ...] = (2,), frames: int = 8, photos: bool = True,
-                 retake: bool = False, truth: bool = True, png_size: int = 16) -> Path:
+                 retake: bool = False, truth: bool = True, png_size: int = 16,
+                 scan=None) -> Path:
     """Record a tiny but complete session: per finger 2 scans, 3 photos, a roll of ``frames``.
 
     Every payload is distinct (seeded); the eight sampled frames are spread over the roll.
+    ``scan(k, step)`` makes a scan's PLY bytes (default: a tiny random cloud).
     """
     from datetime import datetime, timedelta, timezone
 
@@ -124,7 +137,8 @@ def make_session(folder: Path, *, seed: int = 1, subject: str | None = None,
         for pos in fingers:
             for step in ("scan-left", "scan-right"):
                 k += 1
-                cap = w.add_capture(pos, step, tiny_ply(k), device=scanner,
+                data = scan(k, step) if scan else tiny_ply(k)
+                cap = w.add_capture(pos, step, data, device=scanner,
                                     quality={"points": 8.0, "coverage": 0.5})
             if retake:
                 k += 1

@@ -267,3 +267,28 @@ def test_multipage_sequence_exports_its_sampled_pages(database, tmp_path):
     for image in images:
         assert read_image(out / image["png"]["path"]).ppi == pytest.approx(500)
         assert read_template(out / image["iso"]["path"]).width == 96
+
+
+def test_unwrapped_scans_are_stored_and_exported(database, tmp_path):
+    from db.importer import unwrap_scans
+    from db.models import PipelineRun
+    from db_helpers import ridged_ply
+    folder = make_session(tmp_path / "s", seed=31, png_size=64,
+                          scan=lambda k, step: ridged_ply(k) if step == "scan-left" else tiny_ply(k))
+    import_session(database, folder)
+    assert unwrap_scans(database) == {"unwrapped": 1, "failed": 1}
+    assert unwrap_scans(database) == {"unwrapped": 0, "failed": 1}   # the good one is not redone
+    with database.read_session() as s:
+        runs = s.scalars(select(PipelineRun).order_by(PipelineRun.id)).all()
+        assert [r.status for r in runs] == ["ok", "failed", "failed"]
+        assert "too sparse" in runs[1].error_message and runs[0].duration_s > 0
+        image = s.scalar(select(Artifact).where(Artifact.kind == "image"))
+        assert image.subtype == "unwrapped-3d" and image.ppi == 500.0
+    out = tmp_path / "out"
+    export(database, ExportOptions(out=out))
+    finger = json.loads((out / "manifest.json").read_text())["subjects"][0]["fingers"][0]
+    unwrapped = [i for i in finger["images"] if i.get("artifact") == image.id]
+    assert len(unwrapped) == 1
+    assert read_template(out / unwrapped[0]["iso"]["path"]).minutiae_count == unwrapped[0]["minutiae"]
+    assert [r["status"] for r in json.loads((out / "manifest.json").read_text())
+            ["subjects"][0]["pipeline_runs"]] == ["ok"]   # runs that made exported things

@@ -18,13 +18,16 @@ def register(sub) -> None:
                         help="a recorded session folder (holding session.json), or the folder of "
                              "an `fpstation export`")
     add_database_arguments(parser)
+    parser.add_argument("--unwrap", action="store_true",
+                        help="then store the generic unwrapped image of every imported scan (a "
+                             "pipeline run per scan; the export makes templates of them)")
     parser.add_argument("-q", "--quiet", action="store_true", help="print only errors")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     from db.engine import connect
-    from db.importer import import_session, is_export
+    from db.importer import import_session, is_export, unwrap_scans
 
     def say(msg: str) -> None:
         if not args.quiet:
@@ -41,4 +44,7 @@ def _run(args: argparse.Namespace) -> int:
             result = import_session(database, folder, progress=say)
             print(f"{folder}: session {result.session_uid} {result.status} "
                   f"({result.captures} captures, {result.files_written} files written)")
+            if args.unwrap:
+                counts = unwrap_scans(database, session_uid=result.session_uid, progress=say)
+                print(f"{folder}: {counts['unwrapped']} scans unwrapped, {counts['failed']} failed")
     return 0
