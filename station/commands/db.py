@@ -113,10 +113,10 @@ def _info(args: argparse.Namespace) -> int:
         json.dump(info, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"database   {info['url']}")
-        print(f"data dir   {info['data_dir']}")
-        print(f"schema     {info['schema'] or 'empty (run fpstation db upgrade)'}"
+        print(f"database      {info['url']}")
+        print(f"data dir      {info['data_dir']}")
+        print(f"schema        {info['schema'] or 'empty (run fpstation db upgrade)'}"
               f" (this fpstation: {info['code_schema']})")
         for name, count in info["rows"].items():
-            print(f"{name:<11}{count}")
+            print(f"{name:<14}{count}")
     return 0
