@@ -232,7 +232,7 @@ def test_contact_area_in_range_and_increasing_with_pressure(press):
     areas = [press[p].area_mm2 for p in (0.6, 1.0, 1.6)]
     assert 120.0 <= areas[1] <= 280.0
     assert areas[0] < areas[1] < areas[2]
-    assert depth_from_pressure(1.0) == pytest.approx(1.5)
+    assert depth_from_pressure(1.0) == pytest.approx(1.7)
     for imp in press.values():
         assert imp.mask.sum() * (25.4 / 500) ** 2 == pytest.approx(imp.area_mm2)
 

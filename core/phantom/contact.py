@@ -22,13 +22,13 @@ __all__ = ["ContactImpression", "ContactSequence", "ElasticDistortion", "depth_f
 
 CONTACT_PPI = 500.0
 #: Pressing depth at pressure 1.0, mm (an index finger then makes about 150-250 mm^2 of contact).
-DEPTH_AT_UNIT_PRESSURE_MM = 1.5
+DEPTH_AT_UNIT_PRESSURE_MM = 1.7
 _BAND_MM = 1.2           # samples this far beyond the pressing depth are kept for the maps
 _EPS_MM = 0.02           # finite-difference step in skin coordinates, mm
 
 
 def depth_from_pressure(pressure: float) -> float:
-    """Pressing depth (mm) for a relative pressure (1.0 = normal): ``1.5 * pressure ** 0.7``.
+    """Pressing depth (mm) for a relative pressure (1.0 = normal): ``1.7 * pressure ** 0.7``.
 
     Clipped to [0.3, 2.5] mm.
     """
@@ -104,7 +104,8 @@ class ContactImpression:
     image centre; pixel (col, row) is at ``x = (col - (W - 1) / 2) * pix``,
     ``y = ((H - 1) / 2 - row) * pix`` with ``pix = 25.4 / 500`` mm. The pose places the
     undeformed finger with its first-contact point on the platen (z = 0); the surface points
-    within ``depth_mm`` of the platen are in contact and are flattened onto it.
+    within ``depth_mm`` of the platen are in contact and are flattened onto it, up to the distal
+    crease (the end of the ridged skin toward the base, where the modelled segment ends).
 
     Attributes
     ----------
@@ -193,6 +194,8 @@ class _ContactModel:
         self.base = smp.points - smp.relief[:, None] * smp.normals
         self.normals, self.t_u, self.t_w = smp.normals, smp.t_u, smp.t_w
         self.minutiae = surface.minutiae_3d()
+        #: the distal crease: skin beyond the ridged region (toward the base) does not print
+        self.w_crease = float(surface.pattern.w_range_mm[1]) - surface.fade_mm
 
     # platen mm <-> image pixels / map grid
     def to_px(self, x, y):
@@ -296,7 +299,7 @@ class _ContactModel:
         dzu = (oz[1] - oz[0])[wi] / _EPS_MM
         dzw = (oz[2] - oz[0])[wi] / _EPS_MM
         z_px = oz[0][wi] + dzu * (u_px - su[wi]) + dzw * (w_px - sw[wi])
-        contact = (z_px >= -depth_mm) & surf.on_surface(u_px, w_px)
+        contact = (z_px >= -depth_mm) & surf.on_surface(u_px, w_px) & (w_px <= self.w_crease)
         mask = np.zeros((self.h, self.w), bool)
         flat = ospl.pixels
         mask.ravel()[flat[contact]] = True
@@ -332,7 +335,7 @@ class _ContactModel:
             mdir = direction_from_vector(mc[1] - mc[0], mr[1] - mr[0])
             ic, ir = np.rint(mc[0]).astype(np.int64), np.rint(mr[0]).astype(np.int64)
             inb = (ic >= 0) & (ic < self.w) & (ir >= 0) & (ir < self.h)
-            inside = inb & (mz[0] >= -depth_mm) & (mnz[0] > 0)
+            inside = inb & (mz[0] >= -depth_mm) & (mnz[0] > 0) & (m.w <= self.w_crease)
             inside[inb] &= mask[ir[inb], ic[inb]]
         else:
             mpx, mdir, inside = np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool)
@@ -360,7 +363,7 @@ def _placement_offset(model: _ContactModel, rot: np.ndarray, depth_mm: float) ->
 
 
 def simulate_contact(surface: FingerSurface, rng: np.random.Generator, *, roll_deg: float = 0.0,
-                     pitch_deg: float = 6.0, yaw_deg: float = 0.0, pressure: float = 1.0,
+                     pitch_deg: float = 8.0, yaw_deg: float = 0.0, pressure: float = 1.0,
                      size_px: tuple[int, int] = (640, 640), coarse_spacing_mm: float = 0.12,
                      keep_uw: bool = True) -> ContactImpression:
     """One FTIR impression of the finger pressed at a pose, its contact region centred on the platen.
@@ -409,7 +412,7 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
     n_frames : number of frames (60-120 in the full profile).
     pressure : nominal relative pressure.
     amplitude_deg : A, default random in [40, 60].
-    pitch_deg : default random in [3, 9]; yaw_deg : default random in [-6, 6].
+    pitch_deg : default random in [5, 11]; yaw_deg : default random in [-6, 6].
     size_px : (H, W) of the platen image.
     coarse_spacing_mm : pitch of the splatted surface samples, mm.
     n_sampled : frames sampled uniformly (:func:`sampled_indices`).
@@ -423,7 +426,7 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
         raise InputError(f"n_frames must be in [2, 1000], got {n_frames!r}")
     n_frames = int(n_frames)
     amp = float(rng.uniform(40.0, 60.0)) if amplitude_deg is None else float(amplitude_deg)
-    pitch0 = float(rng.uniform(3.0, 9.0)) if pitch_deg is None else float(pitch_deg)
+    pitch0 = float(rng.uniform(5.0, 11.0)) if pitch_deg is None else float(pitch_deg)
     yaw0 = float(rng.uniform(-6.0, 6.0)) if yaw_deg is None else float(yaw_deg)
     drift = rng.uniform(-1.0, 1.0, 3)
     x_jit, y_jit = rng.uniform(-1.0, 1.0, 2)
