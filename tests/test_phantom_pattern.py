@@ -7,12 +7,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from core.errors import InputError
 from core.minutia import MinutiaType
-from core.phantom.orientation import find_singular_points, poincare_index_map
+from core.phantom.orientation import find_singular_points, poincare_index_map, zero_pole_orientation
 from core.phantom.pattern import (
     CLASS_FREQUENCIES,
     PatternClass,
@@ -233,6 +235,21 @@ def test_minutiae_avoid_the_border_and_each_other(loop):
     assert d[:, 1].min() >= 0.5 * PERIODS[0]
 
 
+@pytest.mark.parametrize("sign, kind", [(1, "core"), (-1, "delta")])
+def test_poincare_index_of_a_known_field(sign, kind):
+    # theta = +-0.5 arg(z) around (30, 20) px (angles counter-clockwise as displayed, y down)
+    rows, cols = np.mgrid[0:48, 0:64]
+    theta = np.mod(0.5 * sign * np.arctan2(-(rows - 20.3), cols - 30.3), np.pi)
+    idx = np.round(poincare_index_map(theta, step=4) * 2) / 2
+    assert idx.sum() == 0.5 * sign and np.count_nonzero(idx) == 1
+    (k, c, r), = find_singular_points(theta, step=4)
+    assert k == kind and abs(c - 30.3) <= 2 and abs(r - 20.3) <= 2
+    # the zero-pole model agrees: one core gives the same field
+    model = np.mod(0.5 * zero_pole_orientation(cols, rows, [(30.3, 20.3)] if sign > 0 else [],
+                                               [] if sign > 0 else [(30.3, 20.3)]), np.pi)
+    assert np.allclose(np.cos(2 * model), np.cos(2 * theta)) and np.allclose(np.sin(2 * model), np.sin(2 * theta))
+
+
 EXPECTED_SINGULAR = {
     PatternClass.ARCH: (0, 0),
     PatternClass.TENTED_ARCH: (1, 1),
@@ -319,6 +336,24 @@ def test_sample_is_bilinear_on_a_known_array():
     got = p.sample(2.0 + 0.1 * c, -1.0 + 0.1 * r)
     assert got.shape == (3, 4, 2)
     assert np.allclose(got, expect, atol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2 ** 16), du=st.floats(-0.5, 1.2), dw=st.floats(-0.5, 0.9))
+def test_sample_property_bounded_by_neighbours_or_mid_level(seed, du, dw):
+    arr = np.random.default_rng(seed).random((5, 7))
+    p = _known_pattern(arr)  # domain u in [2.0, 2.6], w in [-1.0, -0.6]
+    edge = 1e-6  # mm: the border itself is inside within a float tolerance; don't probe it
+    assume(min(abs(du), abs(du - 0.6), abs(dw), abs(dw - 0.4)) > edge)
+    u, w = 2.0 + du, -1.0 + dw
+    v = float(p.sample(u, w))
+    if not (0.0 <= du <= 0.6 and 0.0 <= dw <= 0.4):
+        assert v == 0.5
+        return
+    c, r = du / 0.1, dw / 0.1
+    c0, r0 = min(int(np.floor(c)), 5), min(int(np.floor(r)), 3)
+    block = arr[r0:r0 + 2, c0:c0 + 2].astype(np.float32)
+    assert block.min() - 1e-6 <= v <= block.max() + 1e-6
 
 
 def test_sample_outside_is_mid_level():
