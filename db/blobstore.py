@@ -117,14 +117,20 @@ class BlobStore:
             raise BlobStoreError(f"cannot create the blob store under {self.data_dir}: {exc}") from exc
 
     def put_stream(self, source: BinaryIO, expected_sha256: str | None = None,
-                   what: str = "the data") -> StoredBlob:
-        """Store the bytes read from ``source``; refuse them if their sha256 is not the expected one."""
+                   what: str = "the data", expected_size: int | None = None) -> StoredBlob:
+        """Store the bytes read from ``source``; refuse them if their sha256 is not the expected one.
+
+        With ``expected_sha256``, a blob already stored under that name (and of ``expected_size``,
+        when given) is kept and nothing is read; one of another size is replaced.
+        """
         self._ensure_dirs()
         if expected_sha256 is not None:
             check_sha256(expected_sha256)
             existing = self.path(expected_sha256)
             if existing.is_file():
-                return StoredBlob(expected_sha256, existing.stat().st_size, existing, False)
+                size = existing.stat().st_size
+                if expected_size is None or size == expected_size:
+                    return StoredBlob(expected_sha256, size, existing, False)
         fd, tmp_name = tempfile.mkstemp(prefix="blob.", suffix=".tmp", dir=self.tmp)
         tmp = Path(tmp_name)
         try:
@@ -144,7 +150,7 @@ class BlobStore:
                     f"{what} has sha256 {sha}, not the announced {expected_sha256}; it is corrupted "
                     "or was changed after it was recorded")
             target = self.path(sha)
-            if target.is_file() and target.stat().st_size == size:
+            if target.is_file() and target.stat().st_size == size and expected_size is None:
                 tmp.unlink()
                 return StoredBlob(sha, size, target, False)
             target.parent.mkdir(exist_ok=True)
@@ -157,11 +163,13 @@ class BlobStore:
                 tmp.unlink()
             raise
 
-    def put_file(self, path: str | Path, expected_sha256: str | None = None) -> StoredBlob:
+    def put_file(self, path: str | Path, expected_sha256: str | None = None,
+                 expected_size: int | None = None) -> StoredBlob:
         """Store a copy of the file at ``path`` (checked against ``expected_sha256`` if given)."""
         try:
             with open(path, "rb") as fh:
-                return self.put_stream(fh, expected_sha256, what=str(path))
+                return self.put_stream(fh, expected_sha256, what=str(path),
+                                       expected_size=expected_size)
         except FileNotFoundError as exc:
             raise BlobStoreError(f"cannot store {path}: the file does not exist") from exc
         except OSError as exc:

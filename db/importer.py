@@ -203,10 +203,10 @@ def import_session(database: Database, folder: str | os.PathLike, *,
     written = nbytes = 0
     stored = store.put_bytes(plan.manifest_bytes, plan.manifest_sha256)
     crash_point("manifest stored")
-    for sha, (path, _size) in plan.files.items():
+    for sha, (path, size) in plan.files.items():
         if path is None:
             continue
-        result = store.put_file(path, sha)
+        result = store.put_file(path, sha, expected_size=size)
         written += result.written
         nbytes += result.size if result.written else 0
         crash_point(f"stored {sha[:8]}")

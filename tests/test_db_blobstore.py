@@ -115,3 +115,12 @@ def test_verify_of_an_empty_database_says_so(tmp_path):
     result = run_cli("db", "verify", "--db", url, "--data-dir", str(tmp_path))
     assert result.returncode == 1
     assert "holds no fpstation database" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_truncated_stored_blob_is_replaced_on_the_next_write(tmp_path):
+    store = BlobStore(tmp_path)
+    data = b"ridge flow" * 100
+    sha = store.put_bytes(data).sha256
+    store.path(sha).write_bytes(data[:10])                       # damaged after storing
+    again = store.put_stream(io.BytesIO(data), sha, expected_size=len(data))
+    assert again.written and store.read_bytes(sha) == data
