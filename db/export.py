@@ -150,7 +150,8 @@ class _ZipSink:
     def write_file(self, name: str, src: Path) -> None:
         info = self._info(name)
         info.file_size = src.stat().st_size
-        with open(src, "rb") as fh, self.zf.open(info, "w", force_zip64=True) as out:
+        big = info.file_size >= 1 << 31
+        with open(src, "rb") as fh, self.zf.open(info, "w", force_zip64=big) as out:
             shutil.copyfileobj(fh, out, 1 << 20)
 
     def close(self, marker: bytes) -> None:

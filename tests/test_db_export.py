@@ -144,7 +144,8 @@ def test_export_is_reproducible_folder_and_zip(database, tmp_path):
     import zipfile
     with zipfile.ZipFile(z1) as zf:
         names = zf.namelist()
-        assert names[-1] == "export.json" and set(names) - {"export.json"} == set(_tree(tmp_path / "a")) - {"export.json"}
+        assert names[-1] == "export.json"
+        assert set(names) == set(_tree(tmp_path / "a"))
         assert zf.read("manifest.json") == (tmp_path / "a" / "manifest.json").read_bytes()
 
 
@@ -178,7 +179,8 @@ def test_round_trip_import_export_reimport(database, tmp_path):
     def snapshot(db):
         with db.read_session() as s:
             caps = sorted((c.session.uid, c.source_id, c.blob_sha256, c.step, c.sample_index,
-                           c.superseded, c.captured_at, c.device_serial, tuple(sorted(c.quality.items())),
+                           c.superseded, c.captured_at, c.device_serial,
+                           tuple(sorted(c.quality.items())),
                            c.retake_of.source_id if c.retake_of else None)
                           for c in s.scalars(select(CaptureRecord)))
             arts = sorted((a.kind, a.name, a.blob_sha256, a.ppi, a.subtype,
