@@ -39,6 +39,18 @@ def test_simulate_finger_returns_every_capture_with_its_names(finger):
         finger.scan("scan-top")
 
 
+def test_truth_dict_is_json_and_carries_the_truth(finger):
+    import json
+    data = json.loads(json.dumps(finger.truth_dict(), allow_nan=False))
+    assert data["kind"] == "index" and data["seed"] == 11
+    assert np.allclose(data["minutiae"]["positions_mm"], finger.minutiae.positions)
+    assert np.allclose(data["photos"][0]["P"], finger.photos[0].P)
+    assert np.allclose(data["scans"][1]["pose"]["rotation"], finger.scans[1].pose.rotation)
+    px = np.array(data["contact"]["minutiae_px"], dtype=float)
+    assert np.allclose(px, finger.contact.minutiae_px, equal_nan=True)
+    assert data["contact"]["sampled"] == finger.contact.sampled.tolist()
+
+
 def _assert_same(a: PhantomFinger, b: PhantomFinger) -> None:
     assert np.array_equal(a.pattern.ridges, b.pattern.ridges)
     assert np.array_equal(a.minutiae.positions, b.minutiae.positions)
@@ -253,6 +265,37 @@ def test_uw_map_at_a_minutia_pixel_is_the_minutia(finger, press):
     # outside the contact region there is no skin
     assert np.all(np.isnan(imp.uw[~imp.mask]))
     assert np.all(np.isfinite(imp.uw[imp.mask]))
+
+
+def test_contact_minutia_directions_follow_the_skin(finger, press):
+    imp = press[1.0]
+    m = finger.minutiae
+    errs = []
+    for i in np.flatnonzero(imp.minutiae_inside):   # a few dozen minutiae
+        d = imp.minutiae_direction[i]
+        a = imp.minutiae_px[i]
+        b = a + 4.0 * np.array([np.cos(d), -np.sin(d)])
+        ia, ib = np.rint(a).astype(int), np.rint(b).astype(int)
+        uwa, uwb = imp.uw[ia[1], ia[0]], imp.uw[ib[1], ib[0]]
+        if not np.all(np.isfinite(uwb)):
+            continue
+        step = uwb - uwa                              # in (u, w); the 2D direction is (cos, -sin)
+        errs.append(abs(np.angle(np.exp(1j * (np.arctan2(-step[1], step[0]) - m.direction_2d[i])))))
+    assert len(errs) >= 20
+    assert np.degrees(np.median(errs)) < 12 and np.degrees(np.max(errs)) < 45
+
+
+def test_photo_minutia_directions_are_the_projected_3d_directions(finger):
+    m = finger.minutiae
+    photo = finger.photo("photo-frontal")
+    vis = photo.minutiae_visible
+    ahead, _ = project(photo.P, m.positions[vis] + 0.2 * m.directions[vis])
+    v = ahead - photo.minutiae_px[vis]
+    ang = np.arctan2(-v[:, 1], v[:, 0])
+    assert np.degrees(np.max(np.abs(np.angle(np.exp(1j * (ang - photo.minutiae_direction[vis])))))) < 2
+    # frontal view: the image direction is close to the pattern's (u right, w down the image)
+    diff = np.abs(np.angle(np.exp(1j * (photo.minutiae_direction[vis] - m.direction_2d[vis]))))
+    assert np.degrees(np.median(diff)) < 20
 
 
 def test_contact_frame_shows_dark_ridge_crests_of_the_true_pattern(finger, press):

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from core.errors import InputError
+from core.minutia import direction_from_vector
 from core.pose import Pose
 from core.phantom.scan import splat_samples
 from core.phantom.surface import FingerSurface
@@ -42,6 +43,8 @@ class SimulatedPhoto:
     minutiae_visible : (M,) bool: in front of the camera, inside the image, base normal facing
         the camera and not occluded.
     mask : (H, W) bool, pixels showing the modelled finger surface.
+    minutiae_direction : (M,) radians, the 3D directions projected into the image
+        (core.minutia convention).
     """
 
     name: str
@@ -53,6 +56,7 @@ class SimulatedPhoto:
     minutiae_px: np.ndarray
     minutiae_visible: np.ndarray
     mask: np.ndarray
+    minutiae_direction: np.ndarray
 
 
 def camera_matrix(width: int, height: int, focal_px: float) -> np.ndarray:
@@ -232,6 +236,8 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
         near = np.zeros(len(m), bool)
         near[hit] = np.hypot(spl.u[pos[hit]] - m.u[hit], spl.w[pos[hit]] - m.w[hit]) < 0.3
         vis &= near
+        ahead, _ = project(P, m.positions + 0.05 * m.directions)
+        mdir = direction_from_vector(ahead[:, 0] - mpx[:, 0], ahead[:, 1] - mpx[:, 1])
     else:
-        mpx, vis = np.zeros((0, 2)), np.zeros(0, bool)
-    return SimulatedPhoto(name, rgb, jpeg, K, pose, P, mpx, vis, mask)
+        mpx, vis, mdir = np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0)
+    return SimulatedPhoto(name, rgb, jpeg, K, pose, P, mpx, vis, mask, mdir)

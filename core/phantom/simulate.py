@@ -96,6 +96,37 @@ class PhantomFinger:
                 return s
         raise InputError(f"no scan named {name!r}; have {[s.name for s in self.scans]}")
 
+    def truth_dict(self) -> dict:
+        """The truth as JSON-ready data (NaN -> None): shape, relief, pattern class, true 3D
+        minutiae, scan poses, photo cameras and minutiae pixels, contact poses and minutiae per
+        frame. Per-point scan truth and per-pixel maps stay in memory (they are large)."""
+        m = self.minutiae
+        c = self.contact
+        return {
+            "seed": self.seed, "kind": self.kind.value, "profile": self.profile.name,
+            "shape": self.shape.to_dict(), "relief_mm": self.relief_mm,
+            "pattern_class": getattr(self.pattern.pattern_class, "value", str(self.pattern.pattern_class)),
+            "singular_points": [[k, float(u), float(w)] for k, u, w in self.pattern.singular_points],
+            "minutiae": {"positions_mm": _json(m.positions), "directions": _json(m.directions),
+                         "types": _json(m.types), "u_mm": _json(m.u), "w_mm": _json(m.w),
+                         "direction_2d": _json(m.direction_2d)},
+            "scans": [{"name": sc.name, "pose": sc.pose.to_dict(), "spacing_mm": sc.spacing_mm,
+                       "noise_mm": sc.noise_mm, "points": len(sc.cloud)} for sc in self.scans],
+            "photos": [{"name": ph.name, "K": _json(ph.K), "pose": ph.pose.to_dict(), "P": _json(ph.P),
+                        "size": [int(ph.rgb.shape[1]), int(ph.rgb.shape[0])],
+                        "minutiae_px": _json(ph.minutiae_px), "minutiae_visible": _json(ph.minutiae_visible),
+                        "minutiae_direction": _json(ph.minutiae_direction)} for ph in self.photos],
+            "contact": {"ppi": c.ppi, "pressure": c.pressure, "frames": int(len(c.frames)),
+                        "size": [int(c.frames.shape[2]), int(c.frames.shape[1])],
+                        "sampled": _json(c.sampled), "roll_deg": _json(c.roll_deg),
+                        "pitch_deg": _json(c.pitch_deg), "yaw_deg": _json(c.yaw_deg),
+                        "depth_mm": _json(c.depth_mm), "area_mm2": _json(c.area_mm2),
+                        "poses": [p.to_dict() for p in c.poses],
+                        "minutiae_px": _json(c.minutiae_px), "minutiae_direction": _json(c.minutiae_direction),
+                        "minutiae_inside": _json(c.minutiae_inside)},
+            "timings_s": dict(self.timings_s),
+        }
+
     def photo(self, name: str) -> SimulatedPhoto:
         """The photo called ``name``."""
         for p in self.photos:
@@ -166,6 +197,15 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     clock.stop()
     return PhantomFinger(int(seed), kind, profile, shape, pattern, surface, relief, minutiae,
                          tuple(scans), tuple(photos), contact, timings, cpu)
+
+
+def _json(arr) -> list:
+    """Nested lists of an array with NaN as None (JSON has no NaN)."""
+    a = np.asarray(arr)
+    if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+        return a.tolist()
+    a = a.astype(np.float64)
+    return np.where(np.isnan(a), None, a).tolist()
 
 
 class _Clock:
