@@ -25,6 +25,7 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import selectinload
 
+from core.capture import sha256_bytes, sha256_file
 from core.errors import FpstationError
 from core.finger import FingerPosition
 from core.image import DEFAULT_PPI, FingerImage, ImageModality
@@ -243,13 +244,17 @@ class _Exporter:
         self._extractor = None
         self._key = (options.anonymize_key or secrets.token_hex(32)).encode()
         self._codes: set[str] = set()
+        self._code_of: dict[int, str] = {}
 
     # -- subject codes ---------------------------------------------------------------------
     def code_for(self, subject: Subject) -> str:
         if not self.opt.anonymize:
             name = _safe(subject.pseudonym)
             return name if name == subject.pseudonym else f"{name}-{subject.id}"
-        digest = hmac.new(self._key, subject.pseudonym.encode(), hashlib.sha256).hexdigest()
+        return self._code_of[subject.id]
+
+    def _code(self, pseudonym: str) -> str:
+        digest = hmac.new(self._key, pseudonym.encode(), hashlib.sha256).hexdigest()
         code = f"ANON-{digest[:12].upper()}"
         while code in self._codes:  # (practically never)
             digest = hashlib.sha256(digest.encode()).hexdigest()
@@ -310,7 +315,7 @@ class _Exporter:
             hashes = {}
             for name in ("manifest.json", "manifest.csv", "results.csv"):
                 path = work / name
-                hashes[name] = hashlib.sha256(path.read_bytes()).hexdigest()
+                hashes[name] = sha256_file(path)
                 self.sink.write_file(name, path)
             marker = {**header, "subjects": self.summary.subjects, "files": self.summary.files,
                       "manifests": hashes}
@@ -334,6 +339,9 @@ class _Exporter:
                 raise ExportError(f"no subject {', '.join(missing)} in the database; "
                                   "`fpstation db info` counts the subjects stored")
             rows = [r for r in rows if r[1] in wanted]
+        if self.opt.anonymize:  # in code order, so that the order tells nothing about pseudonyms
+            self._code_of = {i: self._code(p) for i, p in rows}
+            rows = sorted(rows, key=lambda r: self._code_of[r[0]])
         return [i for i, _ in rows]
 
     def subject(self, subject_id: int) -> dict:
@@ -627,7 +635,7 @@ def read_export_manifest(folder: str | os.PathLike) -> dict:
                                 f"{FORMAT_VERSION}")
     raw = (folder / "manifest.json").read_bytes()
     expected = marker.get("manifests", {}).get("manifest.json")
-    if hashlib.sha256(raw).hexdigest() != expected:
+    if sha256_bytes(raw) != expected:
         raise ExportFormatError(f"{folder / 'manifest.json'} does not match the sha256 in "
                                 f"{MARKER}; the export was changed or is damaged")
     return json.loads(raw)

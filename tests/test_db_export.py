@@ -160,6 +160,7 @@ def test_anonymize_drops_pseudonyms_and_operators(database, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())
     codes = [s["code"] for s in manifest["subjects"]]
     assert all(c.startswith("ANON-") for c in codes) and len(set(codes)) == 2
+    assert codes == sorted(codes)                             # order tells nothing of pseudonyms
     assert all(sess["operator"] is None for s in manifest["subjects"] for sess in s["sessions"])
     again = tmp_path / "anon2"
     export(database, ExportOptions(out=again, anonymize=True))
