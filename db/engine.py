@@ -162,8 +162,11 @@ class Database:
     def __post_init__(self) -> None:
         from db.blobstore import BlobStore
         self._factory = sessionmaker(self.engine, expire_on_commit=False)
+        read_options: dict = {"fpstation_readonly": True}
+        if self.engine.url.get_backend_name() == "postgresql":
+            read_options["isolation_level"] = "REPEATABLE READ"  # one snapshot per unit of work
         self._read_factory = sessionmaker(
-            self.engine.execution_options(fpstation_readonly=True), expire_on_commit=False)
+            self.engine.execution_options(**read_options), expire_on_commit=False)
         self.blobs = BlobStore(self.data_dir)
 
     @property
@@ -178,7 +181,7 @@ class Database:
 
     @contextlib.contextmanager
     def read_session(self) -> Iterator[Session]:
-        """A read-only unit of work (on SQLite it does not take the write lock).
+        """A read-only unit of work on one snapshot (SQLite: deferred; PostgreSQL: REPEATABLE READ).
 
         Objects loaded in it stay readable after the block (closed, not expired).
         """
