@@ -307,9 +307,10 @@ class _ContactModel:
         # 3. ridge contact: crests touch, thinner where pressure falls toward the boundary
         q = np.clip((z_px + depth_mm) / depth_mm, 0.0, 1.0)[contact]
         prof = surf.ridge_profile(u_px[contact], w_px[contact])
-        thr = style["edge_threshold"] - (style["edge_threshold"] - style["centre_threshold"]) * np.sqrt(q)
+        thr = style["edge_threshold"] - (style["edge_threshold"] - style["centre_threshold"]) * q ** 0.75
         ink = np.clip((prof - thr) / style["softness"] + 0.5, 0.0, 1.0)
         ink = ink * ink * (3 - 2 * ink) * np.clip(q / 0.04, 0.0, 1.0)
+        ink *= _moisture(style, u_px[contact], w_px[contact])
         img = np.full(self.h * self.w, style["background"], np.float32)
         img[flat[contact]] -= (style["background"] - style["ridge"]) * ink
         img = img.reshape(self.h, self.w)
@@ -345,10 +346,26 @@ class _ContactModel:
                                  np.array([uc, wc]), np.array([float(fc[0]), float(fc[1])]))
 
 
+_MOISTURE_CELL_MM = 0.4
+
+
 def _style(rng: np.random.Generator) -> dict:
+    """Ink style of a sensor session: levels, ridge widths, blur, noise, and a skin-tied
+    moisture field (ink strength 0.7-1.0 on 0.4 mm cells of the skin, smooth)."""
+    field = cv2.GaussianBlur(rng.normal(0.0, 1.0, (96, 96)).astype(np.float32), (0, 0), 1.5)
+    field = (field - field.min()) / max(float(np.ptp(field)), 1e-6)
     return {"background": rng.uniform(200.0, 228.0), "ridge": rng.uniform(30.0, 75.0),
             "edge_threshold": rng.uniform(0.78, 0.86), "centre_threshold": rng.uniform(0.28, 0.38),
-            "softness": 0.16, "blur_px": rng.uniform(0.5, 0.8), "noise": rng.uniform(3.0, 6.0)}
+            "softness": 0.16, "blur_px": rng.uniform(0.5, 0.8), "noise": rng.uniform(3.0, 6.0),
+            "moisture": 0.7 + 0.3 * field}
+
+
+def _moisture(style: dict, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Ink strength at skin points from the style's moisture field (cells from u = -19.2 mm, w = 0)."""
+    f = style["moisture"]
+    col = np.clip((u + 0.5 * f.shape[1] * _MOISTURE_CELL_MM) / _MOISTURE_CELL_MM, 0, f.shape[1] - 1)
+    row = np.clip(w / _MOISTURE_CELL_MM, 0, f.shape[0] - 1)
+    return ndimage.map_coordinates(f, [row, col], order=1, mode="nearest")
 
 
 def _placement_offset(model: _ContactModel, rot: np.ndarray, depth_mm: float) -> np.ndarray:
