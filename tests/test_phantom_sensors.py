@@ -199,6 +199,11 @@ def test_photo_P_projects_true_minutiae_to_their_stored_pixels(finger):
         assert 0.3 * len(m) < vis.sum() <= len(m)
         ic, ir = np.rint(px[vis]).astype(int).T
         assert np.all(photo.mask[ir, ic])
+        # the skin seen at the minutia's pixel is the minutia (within a pixel's footprint)
+        uw = photo.uw[ir, ic]
+        mm_per_px = -pose.translation[2] / K[0, 0]
+        err = np.hypot(uw[:, 0] - m.u[vis], uw[:, 1] - m.w[vis])
+        assert np.median(err) < mm_per_px and np.all(np.isnan(photo.uw[~photo.mask]))
 
 
 def test_photo_views_intrinsics_and_jpeg(finger):

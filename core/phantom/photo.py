@@ -45,6 +45,8 @@ class SimulatedPhoto:
     mask : (H, W) bool, pixels showing the modelled finger surface.
     minutiae_direction : (M,) radians, the 3D directions projected into the image
         (core.minutia convention).
+    uw : (H, W, 2) float32 skin coordinates (u, w) mm seen at each pixel centre (first order
+        from the z-buffered samples), NaN off the finger.
     """
 
     name: str
@@ -57,6 +59,7 @@ class SimulatedPhoto:
     minutiae_visible: np.ndarray
     mask: np.ndarray
     minutiae_direction: np.ndarray
+    uw: np.ndarray
 
 
 def camera_matrix(width: int, height: int, focal_px: float) -> np.ndarray:
@@ -240,4 +243,6 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
         mdir = direction_from_vector(ahead[:, 0] - mpx[:, 0], ahead[:, 1] - mpx[:, 1])
     else:
         mpx, vis, mdir = np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0)
-    return SimulatedPhoto(name, rgb, jpeg, K, pose, P, mpx, vis, mask, mdir)
+    uw = np.full((height * width, 2), np.nan, np.float32)
+    uw[pix, 0], uw[pix, 1] = u, w
+    return SimulatedPhoto(name, rgb, jpeg, K, pose, P, mpx, vis, mask, mdir, uw.reshape(height, width, 2))
