@@ -240,6 +240,14 @@ def test_locate_recovers_skin_coordinates_and_signed_distance(surface):
     assert np.allclose(loc.relief_mm, surface.relief(u, w), atol=1e-4)
     with pytest.raises(InputError):
         surface.locate(np.array([[np.nan, 0.0, 0.0]]))
+    # across the nail centre line (u = +-half perimeter) the foot point wraps around
+    w_n = np.full(50, 15.0)
+    ph = surface.half_perimeter(w_n)
+    u_n = ph * np.linspace(0.97, 1.0, 50) * np.where(np.arange(50) % 2, 1, -1)
+    pts = surface.point_at(u_n, w_n) + 0.05 * surface.frame(u_n, w_n).normals
+    loc = surface.locate(pts)
+    foot = surface.point_at(loc.u, loc.w, with_relief=False)
+    assert np.max(np.linalg.norm(foot - surface.point_at(u_n, w_n, with_relief=False), axis=1)) < 1e-4
 
 
 def test_weak_relief_and_bad_relief():

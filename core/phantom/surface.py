@@ -453,8 +453,8 @@ class FingerSurface:
             du = (a22 * b1 - a12 * b2) / det
             dw = (a11 * b2 - a12 * b1) / det
             w = np.clip(w + dw, 0.0, self.length_w_mm)
-            ph = self.half_perimeter(w)
-            u = np.clip(u + du, -ph, ph)
+            ph = np.maximum(self.half_perimeter(w), 1e-9)
+            u = np.mod(u + du + ph, 2.0 * ph) - ph          # across the nail centre line: wrap
         fr = self.frame(u, w)
         r = pts - fr.points
         base_off = np.sum(r * fr.normals, 1)
