@@ -90,6 +90,14 @@ def test_parts_draw_from_independent_generators():
     assert weak.shape == base.shape and np.array_equal(weak.pattern.ridges, base.pattern.ridges)
 
 
+def test_phantom_surface_gives_the_same_surface_and_scans(finger):
+    from core.phantom.simulate import phantom_surface
+    surface, rngs = phantom_surface(11, "index")
+    assert surface.shape == finger.shape and surface.relief_mm == finger.relief_mm
+    scan = simulate_scan(surface, rngs["scan-left"], name="scan-left", spacing_mm=SMALL.scan_spacing_mm)
+    assert np.array_equal(scan.cloud.points, finger.scans[0].cloud.points)
+
+
 def test_bad_arguments_raise_typed_errors():
     with pytest.raises(InputError):
         simulate_finger(-1)

@@ -18,7 +18,8 @@ from core.phantom.scan import SCAN_SIDES, SimulatedScan, simulate_scan
 from core.phantom.shape import FingerShape, sample_shape
 from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
 
-__all__ = ["SimulationProfile", "FULL", "SMALL", "PhantomFinger", "simulate_finger", "PART_NAMES"]
+__all__ = ["SimulationProfile", "FULL", "SMALL", "PhantomFinger", "simulate_finger", "PART_NAMES",
+           "phantom_surface", "part_generators"]
 
 #: Order of the child generators spawned from the seed (adding parts appends, never reorders).
 PART_NAMES = ("shape", "pattern", "relief", "scan-left", "scan-right", "photo-frontal", "photo-left",
@@ -135,6 +136,33 @@ class PhantomFinger:
         raise InputError(f"no photo named {name!r}; have {[p.name for p in self.photos]}")
 
 
+def part_generators(seed: int) -> dict[str, np.random.Generator]:
+    """The independent generator of each part (:data:`PART_NAMES`) for a seed."""
+    return dict(zip(PART_NAMES, (np.random.default_rng(s) for s in
+                                 np.random.SeedSequence(int(seed)).spawn(len(PART_NAMES)))))
+
+
+def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief: bool = False,
+                    minutia_density: float = 1.0) -> tuple[FingerSurface, dict]:
+    """The true surface of ``simulate_finger(seed, kind, ...)`` without simulating any sensor.
+
+    Returns
+    -------
+    (FingerSurface, generators) where ``generators`` are the unused per-part generators of the
+    remaining parts (``generators["scan-left"]`` etc.), so that e.g.
+    ``simulate_scan(surface, generators["scan-left"], name="scan-left", spacing_mm=...)`` gives
+    exactly the scan of ``simulate_finger`` at that spacing.
+    """
+    rngs = part_generators(seed)
+    shape = sample_shape(FingerKind(kind), rngs["shape"])
+    u_range, w_range = print_domain(shape)
+    pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range,
+                                     minutia_density=minutia_density)
+    lo, hi = (0.012, 0.018) if weak_relief else (0.03, 0.08)
+    relief = float(rngs["relief"].uniform(lo, hi))
+    return FingerSurface(shape, pattern, relief), rngs
+
+
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
                     minutia_density: float = 1.0) -> PhantomFinger:
@@ -170,17 +198,9 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     timings: dict[str, float] = {}
     cpu: dict[str, float] = {}
     clock = _Clock(timings, cpu)
-    rngs = dict(zip(PART_NAMES, (np.random.default_rng(s) for s in
-                                 np.random.SeedSequence(int(seed)).spawn(len(PART_NAMES)))))
-
     clock.start("pattern")
-    shape = sample_shape(kind, rngs["shape"])
-    u_range, w_range = print_domain(shape)
-    pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range,
-                                     minutia_density=minutia_density)
-    lo, hi = (0.012, 0.018) if weak_relief else (0.03, 0.08)
-    relief = float(rngs["relief"].uniform(lo, hi))
-    surface = FingerSurface(shape, pattern, relief)
+    surface, rngs = phantom_surface(seed, kind, weak_relief=weak_relief, minutia_density=minutia_density)
+    shape, pattern, relief = surface.shape, surface.pattern, surface.relief_mm
     minutiae = surface.minutiae_3d()
 
     scans = []
