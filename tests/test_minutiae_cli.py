@@ -81,7 +81,7 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     for key in ("eer", "fmr100", "eer_cross", "fmr100_cross"):
         assert 0 <= fig[key] <= 1
     assert fig["empty_templates"] == 0 and fig["extract_ms_mean"] > 0 and fig["match_ms_mean"] > 0
-    assert "lss-r" in fig and "[eval]" in out.err
+    assert fig["score"] == "lss-r" and "lsa-r" in fig and "[eval]" in out.err
 
 
 def test_eval_fvc_on_a_folder_without_images(tmp_path, capsys):

@@ -73,7 +73,7 @@ class ExtractionParams:
     gap_len: float = 1.3
     cluster_radius: float = 1.0
     cluster_max: int = 2
-    direction_len: float = 1.2
+    direction_len: float = 1.6
     min_coherence: float = 0.15
     min_area: int = 4000
     min_side: int = 48

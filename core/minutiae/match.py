@@ -1,4 +1,4 @@
-"""Template comparison: the MCC global score with relaxation (LSA-R or LSS-R), and
+"""Template comparison: the MCC global score with relaxation (LSS-R or LSA-R), and
 correspondences by spectral matching (Leordeanu and Hebert, ICCV 2005).
 
 Everything is vectorised over cylinder pairs; loops run over relaxation iterations only.
@@ -25,9 +25,9 @@ class MatchParams:
     n_rel, w_r : relaxation iterations and weight (5, 1/2).
     mu_rho, tau_rho : sigmoids of the pair compatibility rho on distance (5 px at 500 ppi,
         -8/5), direction difference (pi/12, -30) and radial angle (pi/12, -30).
-    consolidation : "lsa-r" (relaxed pairs chosen one-to-one by the Hungarian algorithm, the
-        paper's Local Similarity Assignment, default) or "lss-r" (the n_R top cells of the
-        similarity matrix, Local Similarity Sort).
+    consolidation : "lss-r" (the n_R top cells of the similarity matrix, Local Similarity Sort,
+        default) or "lsa-r" (pairs chosen one-to-one by the Hungarian algorithm, the paper's
+        Local Similarity Assignment).
     spectral_candidates : candidate assignments for spectral matching (top local similarities).
     spectral_min_compat : an assignment joins the spectral solution only when its mean
         compatibility with the pairs already chosen is at least this.
@@ -43,7 +43,7 @@ class MatchParams:
     tau_rho: tuple = (-8.0 / 5.0, -30.0, -30.0)
     spectral_candidates: int = 80
     spectral_min_compat: float = 0.3
-    consolidation: str = "lsa-r"
+    consolidation: str = "lss-r"
 
 
 DEFAULT_MATCH = MatchParams()
@@ -55,7 +55,7 @@ class MatchResult:
 
     Attributes
     ----------
-    score : MCC relaxed global similarity in [0, 1] (LSA-R by default, see MatchParams).
+    score : MCC relaxed global similarity in [0, 1] (LSS-R by default, see MatchParams).
     pairs : (K, 2) int indices (into a's and b's minutiae) of the corresponding minutiae found by
         spectral matching, best first.
     weights : (K,) float64 principal-eigenvector weight of each pair.
@@ -100,7 +100,7 @@ def compatibility(a: MCCTemplate, b: MCCTemplate, ia: np.ndarray, ib: np.ndarray
     return rho
 
 
-def initial_pairs(gamma: np.ndarray, consolidation: str = "lsa-r"):
+def initial_pairs(gamma: np.ndarray, consolidation: str = "lss-r"):
     """The n_R = min(n_A, n_B) cylinder pairs the relaxation starts from.
 
     Parameters

@@ -30,8 +30,8 @@ def register(sub) -> None:
                         help="resolution of images that store none (default 500)")
     parser.add_argument("--modality", choices=[m.value for m in ImageModality],
                         default=ImageModality.CONTACT.value, help="kind of the images (contact)")
-    parser.add_argument("--score", choices=["lsa-r", "lss-r"], default="lsa-r",
-                        help="MCC global score consolidation (default lsa-r)")
+    parser.add_argument("--score", choices=["lss-r", "lsa-r"], default="lss-r",
+                        help="MCC global score consolidation (default lss-r)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object with the score and the correspondences")
     parser.set_defaults(func=_run)

@@ -31,8 +31,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ppi", type=float, default=500.0,
                         help="sensor resolution when the files store none (500; DB2_B: 569)")
     parser.add_argument("--extractor", default="fpstation", help="extractor name (fpstation)")
-    parser.add_argument("--score", choices=["lsa-r", "lss-r"], default="lsa-r",
-                        help="MCC global score: lsa-r (default) or lss-r; figures of the other "
+    parser.add_argument("--score", choices=["lss-r", "lsa-r"], default="lss-r",
+                        help="MCC global score: lss-r (default) or lsa-r; figures of the other "
                              "one are printed under its name")
 
 
@@ -76,16 +76,22 @@ def protocol_pairs(groups: dict[int, list]):
 
 
 def run(args, progress) -> dict:
+    """Extract every image once, match the protocol pairs, return the figures.
+
+    Times are wall-clock means (``*_ms_mean``) and process CPU-time means (``*_cpu_ms_mean``,
+    less sensitive to other jobs on a shared machine); template_ms is the MCC cylinder build.
+    """
     groups = fvc_files(Path(args.root))
     paths = [p for ps in groups.values() for p in ps]
     extractor = get_extractor(args.extractor, keep_maps=False)
     progress(f"{len(paths)} images of {len(groups)} fingers in {args.root}")
-    templates, ext_ms, tpl_ms, counts, empty = [], [], [], [], 0
+    templates, ext_ms, ext_cpu, tpl_ms, counts, empty = [], [], [], [], [], 0
     for k, path in enumerate(paths):
         image = read_image(path, default_ppi=args.ppi, modality=ImageModality.CONTACT)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = extractor.extract(image)
         t1 = time.perf_counter()
+        ext_cpu.append(1000 * (time.process_time() - c0))
         templates.append(build_template(result.minutiae, image.ppi))
         t2 = time.perf_counter()
         ext_ms.append(1000 * (t1 - t0))
@@ -101,11 +107,12 @@ def run(args, progress) -> dict:
     other = replace(DEFAULT_MATCH, consolidation="lss-r" if args.score == "lsa-r" else "lsa-r")
     scores: dict[tuple[int, int], float] = {}
     other_scores: dict[tuple[int, int], float] = {}
-    match_ms = []
+    match_ms, match_cpu = [], []
     for k, (a, b) in enumerate(todo):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         scores[(a, b)] = match(templates[a], templates[b], correspondences=False, q=q).score
         match_ms.append(1000 * (time.perf_counter() - t0))
+        match_cpu.append(1000 * (time.process_time() - c0))
         gamma = local_similarity(templates[a], templates[b])
         other_scores[(a, b)] = relaxed_score(templates[a], templates[b], gamma, other)
         if (k + 1) % 500 == 0 or k + 1 == len(todo):
@@ -124,6 +131,7 @@ def run(args, progress) -> dict:
         "genuine": int(len(sg)), "impostor": int(len(si)), "impostor_cross": int(len(sc)),
         "extract_ms_mean": float(np.mean(ext_ms)), "template_ms_mean": float(np.mean(tpl_ms)),
         "match_ms_mean": float(np.mean(match_ms)),
+        "extract_cpu_ms_mean": float(np.mean(ext_cpu)), "match_cpu_ms_mean": float(np.mean(match_cpu)),
         "match_with_pairs_ms_mean": float(np.mean(spectral_ms)),
         "minutiae_mean": float(np.mean(counts)), "empty_templates": int(empty),
         "genuine_score_mean": float(np.mean(sg)), "impostor_score_mean": float(np.mean(sc)),
