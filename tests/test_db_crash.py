@@ -75,16 +75,17 @@ def test_sigkill_during_import_at_random_points(db_url, data_dir, tmp_path):
     assert total >= KILLS, f"only {total} crash points"
     rng = random.Random(20261213)
     points = sorted(rng.sample(range(1, total + 1), KILLS))
-    for k, point in enumerate(points):
-        folder = make_session(tmp_path / f"s{k}", seed=901 + k, frames=8)
-        p = ctx.Process(target=_child, args=(db_url, str(data_dir), str(folder), point))
-        p.start()
-        p.join(timeout=60)
-        assert p.exitcode == -signal.SIGKILL, f"crash point {point} of {total} was not reached"
-        db = connect(db_url, data_dir)
-        try:
+    db = connect(db_url, data_dir)
+    try:
+        for k, point in enumerate(points):
+            folder = make_session(tmp_path / f"s{k}", seed=901 + k, frames=8)
+            db.engine.dispose()                  # no connection shared with the forked child
+            p = ctx.Process(target=_child, args=(db_url, str(data_dir), str(folder), point))
+            p.start()
+            p.join(timeout=60)
+            assert p.exitcode == -signal.SIGKILL, f"crash point {point} of {total} was not reached"
             _assert_consistent(db, data_dir)
-            result = import_session(db, folder)              # re-running completes the session
+            result = import_session(db, folder)          # re-running completes the session
             assert result.status in ("imported", "resumed", "already-imported")
             uid = read_session(folder).manifest.session_id
             with db.read_session() as s:
@@ -96,5 +97,5 @@ def test_sigkill_during_import_at_random_points(db_url, data_dir, tmp_path):
                 assert s.scalars(select(PendingBlob)).all() == []
             _assert_consistent(db, data_dir)
             assert not verify(db).interrupted
-        finally:
-            db.close()
+    finally:
+        db.close()
