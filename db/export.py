@@ -30,7 +30,7 @@ from core.errors import FpstationError
 from core.finger import FingerPosition
 from core.image import DEFAULT_PPI, FingerImage, ImageModality
 from core.minutia import Minutia
-from core.session import MANIFEST_NAME, SessionManifest, finger_folder_name
+from core.session import SessionManifest, finger_folder_name
 from db.engine import Database
 from db.errors import DatabaseError
 from db.models import (RESULT_FIGURES, Artifact, Blob, CaptureRecord, EnrollmentSession, Finger,

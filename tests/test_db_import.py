@@ -5,7 +5,6 @@ Runs on SQLite and, when FPSTATION_TEST_POSTGRES_URL is set, PostgreSQL.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time

@@ -16,7 +16,7 @@ from db_helpers import data_dir, database, db_url, run_cli  # noqa: F401  (fixtu
 from db import migrate
 from db.engine import (ENV_DATA_DIR, ENV_URL, connect, default_data_dir, make_engine,
                        resolve_url)
-from db.models import Base, Blob, CaptureRecord, EnrollmentSession, Finger, Subject
+from db.models import Base, Finger, Subject
 
 
 def test_migrations_match_models(db_url):
