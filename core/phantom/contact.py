@@ -311,8 +311,8 @@ class _ContactModel:
         ink = np.clip((prof - thr) / style["softness"] + 0.5, 0.0, 1.0)
         ink = ink * ink * (3 - 2 * ink) * np.clip(q / 0.04, 0.0, 1.0)
         ink *= _moisture(style, u_px[contact], w_px[contact])
-        img = np.full(self.h * self.w, style["background"], np.float32)
-        img[flat[contact]] -= (style["background"] - style["ridge"]) * ink
+        img = (style["background"] * style["illumination"]).ravel()
+        img[flat[contact]] -= (img[flat[contact]] - style["ridge"]) * ink
         img = img.reshape(self.h, self.w)
         img = cv2.GaussianBlur(img, (0, 0), style["blur_px"])
         img += np.float32(style["noise"]) * rng.standard_normal(img.shape, dtype=np.float32)
@@ -349,12 +349,19 @@ class _ContactModel:
 _MOISTURE_CELL_MM = 0.4
 
 
-def _style(rng: np.random.Generator) -> dict:
-    """Ink style of a sensor session: levels, ridge widths, blur, noise, and a skin-tied
-    moisture field (ink strength 0.7-1.0 on 0.4 mm cells of the skin, smooth)."""
+def _style(rng: np.random.Generator, size_px: tuple[int, int]) -> dict:
+    """Ink style of a sensor session: levels, ridge widths, blur, noise, uneven illumination of
+    the prism (tilt +-4 %, vignetting 2-6 %) and a skin-tied moisture field (ink strength
+    0.7-1.0 on 0.4 mm cells of the skin, smooth)."""
     field = cv2.GaussianBlur(rng.normal(0.0, 1.0, (96, 96)).astype(np.float32), (0, 0), 1.5)
     field = (field - field.min()) / max(float(np.ptp(field)), 1e-6)
+    h, w = size_px
+    yn, xn = np.meshgrid(np.linspace(-1, 1, h, dtype=np.float32), np.linspace(-1, 1, w, dtype=np.float32),
+                         indexing="ij")
+    tx, ty = rng.uniform(-0.04, 0.04, 2)
+    illum = 1.0 + tx * xn + ty * yn - rng.uniform(0.02, 0.06) * (xn * xn + yn * yn)
     return {"background": rng.uniform(200.0, 228.0), "ridge": rng.uniform(30.0, 75.0),
+            "illumination": illum.astype(np.float32),
             "edge_threshold": rng.uniform(0.78, 0.86), "centre_threshold": rng.uniform(0.28, 0.38),
             "softness": 0.16, "blur_px": rng.uniform(0.5, 0.8), "noise": rng.uniform(3.0, 6.0),
             "moisture": 0.7 + 0.3 * field}
@@ -406,7 +413,7 @@ def simulate_contact(surface: FingerSurface, rng: np.random.Generator, *, roll_d
     off = _placement_offset(model, rot, depth)
     dist = ElasticDistortion.random(rng)
     return model.render(rot, (float(-off[0]), float(-off[1])), depth, dist, 0.0, rng,
-                        keep_uw=keep_uw, style=_style(rng))
+                        keep_uw=keep_uw, style=_style(rng, size_px))
 
 
 def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_frames: int = 80,
@@ -448,7 +455,7 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
     drift = rng.uniform(-1.0, 1.0, 3)
     x_jit, y_jit = rng.uniform(-1.0, 1.0, 2)
     dist = ElasticDistortion.random(rng)
-    style = _style(rng)
+    style = _style(rng, size_px)
     noise_rng = np.random.default_rng(rng.integers(0, 2 ** 63))
     model = _ContactModel(surface, size_px, coarse_spacing_mm)
     depth0 = depth_from_pressure(pressure)

@@ -217,7 +217,7 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     img = img.reshape(height, width, 3)
     mask = mask.reshape(height, width)
     scale = max(width, height) / 1600.0
-    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.2) * max(scale, 0.4))
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.6, 1.2) * max(scale, 0.75))
     img += np.float32(rng.uniform(1.5, 4.0)) * rng.standard_normal(img.shape, dtype=np.float32)
     rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     okj, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
