@@ -285,8 +285,9 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
     """Smooth outward normals per point for grouping and orientation, or None if unavailable.
 
     From the cloud's normals when it has them (made unit); otherwise from the gradient of a
-    coarse height map z(x, y) (pitch ``2 r``), which requires the cloud to be a height field seen
-    from +z (a scan in its scanner frame is one). Returns None when it is not.
+    coarse height map z(x, y) (pitch ``2 r``; each point takes its cell's normal), which requires
+    the cloud to be a height field seen from +z (a scan in its scanner frame is one). Returns None
+    when it is not.
     """
     if given_normals is not None:
         nrm = np.asarray(given_normals, float)
@@ -311,12 +312,9 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
     zgrid = _fill_nearest(zmean.reshape(h, w), occupied.reshape(h, w))
     zgrid = cv2.GaussianBlur(zgrid, (0, 0), 0.7)
     gy, gx = np.gradient(zgrid, pitch)
-    fx = (points[:, 0] - lo[0]) / pitch - 0.5
-    fy = (points[:, 1] - lo[1]) / pitch - 0.5
-    gxp = _bilinear(gx, fx, fy)
-    gyp = _bilinear(gy, fx, fy)
-    nrm = np.stack([-gxp, -gyp, np.ones_like(gxp)], axis=1)
-    return nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    cell_n = np.stack([-gx.ravel(), -gy.ravel(), np.ones(w * h)], axis=1)
+    cell_n /= np.linalg.norm(cell_n, axis=1, keepdims=True)
+    return cell_n[flat]          # the normal of the point's coarse cell (pitch 2 r)
 
 
 def _fill_nearest(values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -373,15 +371,14 @@ def _direction_bins(normals: np.ndarray, bin_deg: float) -> tuple[np.ndarray, np
 
 def _rotation_to_z(n: np.ndarray) -> np.ndarray:
     """A rotation matrix R with ``R @ n = +z`` (Rodrigues; n unit)."""
-    z = _VIEW
-    v = np.cross(n, z)
-    s = np.linalg.norm(v)
-    c = float(np.dot(n, z))
+    nx, ny, nz = (float(t) for t in n)
+    s = (nx * nx + ny * ny) ** 0.5          # |n x z|
     if s < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    k = v / s
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + s * kx + (1 - c) * (kx @ kx)
+        return np.eye(3) if nz > 0 else np.diag([1.0, -1.0, -1.0])
+    kx, ky = ny / s, -nx / s                 # unit axis n x z (its z component is 0)
+    c = nz
+    kmat = np.array([[0.0, 0.0, ky], [0.0, 0.0, -kx], [-ky, kx, 0.0]])
+    return np.eye(3) + s * kmat + (1 - c) * (kmat @ kmat)
 
 
 def _disc_kernel(radius_mm: float, cell_mm: float, supersample: int = 8) -> np.ndarray:
@@ -661,9 +658,10 @@ def finger_mask(observed: np.ndarray, close_px: int = 6) -> np.ndarray:
 def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.ndarray:
     """Fill ``region & ~known`` by linear interpolation (the paper's "interpolation").
 
-    Gaps of up to 4 pixels take the mean of their known 8-neighbours; larger holes are filled
-    piecewise linearly over a Delaunay triangulation of the known pixels around them (exact for
-    linear fields); what neither reaches takes the nearest known value.
+    Narrow gaps (pixels with at least 3 known 8-neighbours around them, two passes) take the
+    mean of those neighbours; larger holes are filled piecewise linearly over a Delaunay triangulation
+    of the known pixels around them (exact for linear fields); what neither reaches takes the
+    nearest known value.
 
     Parameters
     ----------
@@ -683,22 +681,31 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
     todo = region & ~have
     if not todo.any() or not have.any():
         return out
-    ty, tx = np.nonzero(todo)
-    filled = np.full((len(ty), out.shape[2]), np.nan)
-    # isolated gaps (a few pixels, e.g. sampling dropout on the flanks): mean of the known
-    # 8-neighbours, which is linear interpolation when they surround the gap
-    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(todo.astype(np.uint8), connectivity=8)
-    small_lab = stats[:, cv2.CC_STAT_AREA] <= 4
-    small_lab[0] = False
-    is_small = small_lab[labels[ty, tx]]
-    if is_small.any():
-        box = np.ones((3, 3))
-        wk = cv2.filter2D(have.astype(np.float64), -1, box, borderType=cv2.BORDER_CONSTANT)
-        sy, sx = ty[is_small], tx[is_small]
-        ok = wk[sy, sx] > 0
+    # narrow gaps (sampling sparser than the pixels, dropout on the flanks): up to two passes of
+    # the mean of the known 8-neighbours (linear interpolation when they surround the gap)
+    box = np.ones((3, 3))
+    kx = np.array([[-1.0, 0.0, 1.0]] * 3)
+    for _ in range(2):
+        hv = have.astype(np.float64)
+        wk = cv2.filter2D(hv, -1, box, borderType=cv2.BORDER_CONSTANT)
+        # the known neighbours must surround the pixel (their mean offset near 0), else the mean
+        # would be a one-sided extrapolation
+        ox = cv2.filter2D(hv, -1, kx, borderType=cv2.BORDER_CONSTANT) / np.maximum(wk, 1)
+        oy = cv2.filter2D(hv, -1, kx.T.copy(), borderType=cv2.BORDER_CONSTANT) / np.maximum(wk, 1)
+        sy, sx = np.nonzero(todo & (wk >= 3) & (np.abs(ox) <= 0.34) & (np.abs(oy) <= 0.34))
+        if len(sy) == 0:
+            break
+        vals = np.empty((len(sy), out.shape[2]))
         for c in range(out.shape[2]):
             acc = cv2.filter2D(np.where(have, out[:, :, c], 0.0), -1, box, borderType=cv2.BORDER_CONSTANT)
-            filled[np.flatnonzero(is_small)[ok], c] = acc[sy[ok], sx[ok]] / wk[sy[ok], sx[ok]]
+            vals[:, c] = acc[sy, sx] / wk[sy, sx]
+        out[sy, sx] = vals
+        have = have.copy()
+        have[sy, sx] = True
+        todo = region & ~have
+    ty, tx = np.nonzero(todo)
+    filled = np.full((len(ty), out.shape[2]), np.nan)
+    is_small = np.zeros(len(ty), bool)
     big = ~is_small
     if big.any():
         # larger holes: piecewise linear over a Delaunay triangulation of their rims

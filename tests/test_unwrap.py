@@ -238,3 +238,70 @@ def test_unwrap_command_reports_bad_input(tmp_path, capsys):
     assert main(["unwrap", str(scan), "--out", str(tmp_path / "x.png")]) == 1
     assert "metres" in capsys.readouterr().err
     assert main(["unwrap", str(scan), "--out", str(tmp_path / "x.jpg2")]) == 1
+
+
+# ---------------------------------------------------------------------------- evaluation helpers
+
+def test_phantom_scans_are_those_of_simulate_finger():
+    from core.phantom.simulate import SimulationProfile, simulate_finger
+    from station.evaluation.unwrap import phantom_scans
+
+    tiny = SimulationProfile("tiny", scan_spacing_mm=0.15, photo_size=(64, 64), contact_frames=2,
+                             contact_size_px=(64, 64), contact_coarse_mm=0.3)
+    finger = simulate_finger(3, "ring", tiny)
+    _, minutiae, scans = phantom_scans(3, "ring", 0.15)
+    for a, b in zip(finger.scans, scans):
+        np.testing.assert_array_equal(a.cloud.points, b.cloud.points)
+        np.testing.assert_allclose(a.pose.matrix(), b.pose.matrix())
+    np.testing.assert_array_equal(finger.minutiae.positions, minutiae.positions)
+
+
+def test_grid_geodesics_reproduce_helix_lengths_on_a_cylinder():
+    """Validation of the geodesic reference (and of its metrication correction) on a cylinder,
+    where the geodesic between (s1, y1) and (s2, y2) is the helix sqrt(ds^2 + dy^2)."""
+    from station.evaluation.unwrap import grid_geodesics, stencil_bias
+
+    assert 1.0 < stencil_bias() < 1.003
+    h = 0.1
+    s, y = np.meshgrid(np.arange(0, 18, h), np.arange(0, 14, h))
+    pts = np.stack([R_CYL * np.sin(s / R_CYL), y, R_CYL * np.cos(s / R_CYL)], axis=-1)
+    rng = np.random.default_rng(4)
+    nodes = np.stack([rng.integers(5, s.shape[0] - 5, 25), rng.integers(5, s.shape[1] - 5, 25)], 1)
+    geo = grid_geodesics(pts, np.ones(s.shape, bool), nodes)
+    ds = (nodes[:, None, 1] - nodes[None, :, 1]) * h
+    dy = (nodes[:, None, 0] - nodes[None, :, 0]) * h
+    true = np.hypot(ds, dy)
+    far = true > 3.0
+    rel = (geo[far] - true[far]) / true[far]
+    assert np.abs(rel).max() < 0.004 and abs(np.mean(rel)) < 0.0015
+
+
+def test_locate_in_image_gives_arc_distances_on_the_unwrapped_cylinder(cyl_unwrap):
+    from station.evaluation.unwrap import locate_in_image
+
+    theta = np.radians([-50.0, -20.0, 10.0, 45.0])
+    yy = np.array([0.6, 2.2, 1.4, 2.0])
+    pts = np.stack([R_CYL * np.sin(theta), yy, R_CYL * np.cos(theta)], 1)
+    xy = locate_in_image(cyl_unwrap.image, pts, tol_mm=0.1)
+    assert np.all(np.isfinite(xy))
+    d_img = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1)) * cyl_unwrap.pitch_mm
+    d_true = np.hypot(R_CYL * (theta[:, None] - theta[None, :]), yy[:, None] - yy[None, :])
+    off = ~np.eye(4, dtype=bool)
+    assert np.max(np.abs(d_img[off] - d_true[off]) / d_true[off]) < 0.015
+    assert np.all(np.isnan(locate_in_image(cyl_unwrap.image, np.array([[0.0, 1.0, 0.0]]))))
+
+
+def test_eval_unwrap_stage_reports_every_figure(capsys):
+    import json
+
+    from station.cli import main
+
+    assert main(["eval", "unwrap", "--seed", "2", "--n", "1", "--kind", "middle", "--spacing", "0.08",
+                 "--reference-points", "300", "--pixels", "3000", "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    for key in ("points", "depth_corr_reference", "ridge_corr", "geodesic_rel_err_median",
+                "ortho_rel_err_median", "map_err_mm_p95", "seconds_visualize", "seconds_unwrap"):
+        assert key in figures and np.isfinite(figures[key]), key
+    assert figures["scans"] == 2
+    assert figures["depth_corr_reference"] > 0.9
+    assert figures["geodesic_rel_err_median"] < figures["ortho_rel_err_median"]

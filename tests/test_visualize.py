@@ -200,6 +200,8 @@ def test_duplicated_points_leave_the_depth_unchanged(method):
     """Duplicating every point scales every neighbourhood sum by 2: centroid, covariance and
     depth are unchanged (the documented result for duplicates)."""
     pts, _, _ = ridged_cylinder(max_deg=40, length=1.5)
+    # off the lattice: points exactly on grid-cell borders would fall either way on rounding
+    pts[:, :2] += np.random.default_rng(5).uniform(-0.01, 0.01, (len(pts), 2))
     once = local_depth(pts, 0.15, method=method)
     twice = local_depth(np.concatenate([pts, pts]), 0.15, method=method)
     np.testing.assert_allclose(twice.depth[:len(pts)], once.depth, atol=1e-9)

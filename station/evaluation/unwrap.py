@@ -27,6 +27,9 @@ KIND_CYCLE = [FingerKind.INDEX, FingerKind.MIDDLE, FingerKind.RING, FingerKind.L
 MIN_PAIR_MM = 3.0
 #: A true minutia is "visible" in an image when a pixel maps within this distance of it.
 VISIBLE_TOL_MM = 0.08
+#: At most this many visible minutiae per scan are paired (a random subset; 300 pairs): each one
+#: costs a Dijkstra run on the surface graph.
+MAX_MINUTIAE = 25
 
 
 def add_arguments(parser) -> None:
@@ -87,18 +90,19 @@ def _literal():
 
 # ---------------------------------------------------------------------------- geodesics
 
-def _stencil(radius: int = 3) -> np.ndarray:
-    """Grid steps (a, b) with gcd 1 and |a|, |b| <= radius, one of each +-pair (16 for radius 3)."""
+def _stencil(radius: int = 5) -> np.ndarray:
+    """Grid steps (a, b) with gcd 1 and |a|, |b| <= radius, one of each +-pair (40 for radius 5;
+    the widest angle between neighbouring directions is 11.3 degrees)."""
     steps = [(a, b) for a in range(0, radius + 1) for b in range(-radius, radius + 1)
              if (a, b) != (0, 0) and gcd(a, abs(b)) == 1 and (a > 0 or b > 0)]
     return np.array(steps, dtype=np.int64)
 
 
 @lru_cache(maxsize=None)
-def stencil_bias(radius: int = 3) -> float:
+def stencil_bias(radius: int = 5) -> float:
     """Mean ratio of shortest grid-path length to Euclidean length on a plane with this stencil,
     over uniformly distributed directions (the metrication bias that :func:`grid_geodesics`
-    divides out): ~1.003 for radius 3."""
+    divides out): ~1.001 for radius 5."""
     steps = _stencil(radius).astype(float)
     dirs = np.concatenate([steps, -steps])
     ang = np.arctan2(dirs[:, 1], dirs[:, 0])
@@ -117,13 +121,13 @@ def stencil_bias(radius: int = 3) -> float:
 
 
 def grid_geodesics(grid_points: np.ndarray, valid: np.ndarray, nodes: np.ndarray,
-                   radius: int = 3) -> np.ndarray:
+                   radius: int = 5) -> np.ndarray:
     """Geodesic distances between nodes of a densely sampled surface grid (Dijkstra).
 
-    The graph joins each valid grid node to the nodes at the steps of :func:`_stencil` (16
+    The graph joins each valid grid node to the nodes at the steps of :func:`_stencil` (40
     directions), weighted by 3D Euclidean distance; shortest paths overestimate the geodesic by
-    the stencil's metrication bias (<= 0.6 %, mean :func:`stencil_bias`), which is divided out.
-    On a cylinder this reproduces helix lengths to ~0.3 % (tests).
+    the stencil's metrication bias (<= 0.5 %, mean 0.12 %, :func:`stencil_bias`), which is
+    divided out. On a cylinder this reproduces helix lengths to within 0.4 % (tests).
 
     Parameters
     ----------
@@ -152,10 +156,11 @@ def grid_geodesics(grid_points: np.ndarray, valid: np.ndarray, nodes: np.ndarray
         cols.append(j)
         wts.append(np.linalg.norm(flat_pts[i] - flat_pts[j], axis=1))
     n = len(flat_pts)
-    graph = coo_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))),
+    i, j, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(wts)
+    graph = coo_matrix((np.concatenate([wt, wt]), (np.concatenate([i, j]), np.concatenate([j, i]))),
                        shape=(n, n)).tocsr()
     src = ids[nodes[:, 0], nodes[:, 1]]
-    dist = dijkstra(graph, directed=False, indices=src)
+    dist = dijkstra(graph, directed=True, indices=src)
     return dist[:, src] / stencil_bias(radius)
 
 
@@ -277,6 +282,8 @@ def measure_scan(scan, surface, minutiae, *, radius_mm=0.15, ppi=500.0, referenc
     geo_err = ortho_err = np.array([])
     if seen.sum() >= 2:
         s = np.flatnonzero(seen)
+        if len(s) > MAX_MINUTIAE:
+            s = np.sort(rng.choice(s, MAX_MINUTIAE, replace=False))
         geo = surface_geodesics(surface, minutiae.u[s], minutiae.w[s])
         geo_err = _pair_errors(in_unw[s], uw.pitch_mm, geo)
         ortho_err = _pair_errors(in_vis[s], vis.pitch_mm, geo)
