@@ -230,6 +230,15 @@ class _ContactModel:
     def render(self, rot: np.ndarray, place_xy: tuple[float, float], depth_mm: float,
                distortion: ElasticDistortion, t_seq: float, rng: np.random.Generator, *,
                keep_uw: bool, style: dict) -> ContactImpression:
+        """One impression at rotation ``rot`` with the first contact placed at ``place_xy`` (mm).
+
+        Steps: (1) slopes of the undeformed finger over a 0.2 mm platen grid and arc-length maps
+        integrated along rows and columns from the first-contact point (the paper's
+        nonparametric unwrapping, Eqs. (u_int), (v_int), applied to the finger's depth over the
+        platen), plus the elastic distortion; (2) surface samples mapped through them and
+        splatted into the 500 ppi image, giving per-pixel (u, w) and depth; (3) ink where ridge
+        crests touch within the pressing depth; (4) the true minutiae through the same maps.
+        """
         surf = self.surface
         uc, wc = self.first_contact(rot)
         bc = surf.point_at(uc, wc, with_relief=False)

@@ -13,8 +13,10 @@ from core.pointcloud import PointCloud
 from core.pose import Pose
 from core.phantom.surface import FingerSurface
 
-__all__ = ["ScanTruth", "SimulatedScan", "scan_pose", "simulate_scan", "splat_samples", "SplatResult"]
+__all__ = ["ScanTruth", "SimulatedScan", "scan_pose", "simulate_scan", "splat_samples", "SplatResult",
+           "SCAN_SIDES"]
 
+#: Scan names and the sign of their roll (left: +roll, the finger's -x side faces the scanner).
 SCAN_SIDES = {"scan-left": +1, "scan-right": -1}
 
 
