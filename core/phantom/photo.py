@@ -131,7 +131,8 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
 
     Coarse surface samples (about 2.5 px apart) are projected and z-buffered; each finger pixel
     gets first-order skin coordinates, from which the ridge profile and the relief gradient are
-    sampled analytically; the shading normal is the base normal tilted by the relief gradient,
+    sampled analytically; the shading normal is the base normal tilted by 45-85 % of the relief
+    gradient (subsurface scattering softens the ridges' shading),
     lit by a key light (Lambert + Blinn-Phong) and ambient light, with a random skin tone and
     valleys slightly darker. Then a background, defocus blur, noise and JPEG at fixed quality
     (deterministic bytes).
@@ -191,7 +192,10 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     # shading per pixel (float32): base normal tilted by the relief gradient, key + ambient light
     f32 = np.float32
     prof = surface.ridge_profile(u, w).astype(f32)
-    hu, hw = (g.astype(f32) for g in surface.relief_gradient(u, w))
+    # skin scatters light under the surface, which softens the relief's shading: the normal is
+    # tilted by only part of the geometric slope
+    soft = f32(rng.uniform(0.45, 0.85))
+    hu, hw = (soft * g.astype(f32) for g in surface.relief_gradient(u, w))
     n = n_s.astype(f32)[wi] - hu[:, None] * tu_s.astype(f32)[wi] - hw[:, None] * tw_s.astype(f32)[wi]
     n /= np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
     view = -p.astype(f32)[wi]
