@@ -179,3 +179,12 @@ def test_real_genuine_pair_outscores_real_impostor_pairs():
     genuine = match(t1, t2).score
     assert genuine > 0.1
     assert genuine > 3 * max(match(t1, t3).score, match(t1, t4).score, match(t2, t3).score)
+
+
+def test_blocked_product_equals_the_plain_product():
+    from core.minutiae.mcc import dot_t
+
+    rng = np.random.default_rng(12)
+    for m, n, k in [(1, 1, 1), (35, 34, 1536), (60, 3, 257), (2, 90, 5000)]:
+        a, b = rng.random((m, k)), rng.random((n, k))
+        assert np.allclose(dot_t(a, b), a @ b.T)

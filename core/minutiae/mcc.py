@@ -193,6 +193,28 @@ def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> 
     return MCCTemplate(arr, xy, ang, valid, vals, cv, sq, idx, ppi)
 
 
+def dot_t(a: np.ndarray, b: np.ndarray, budget: int = 200_000) -> np.ndarray:
+    """``a @ b.T`` summed over column blocks small enough for a single-threaded BLAS call.
+
+    OpenBLAS runs a product on several threads once M*N*K exceeds 262144; for the matcher's
+    small products the thread start-up and, on a busy machine, the spinning threads cost
+    several times the arithmetic. Blocks of K keep every call under that size.
+
+    Parameters
+    ----------
+    a : (M, K) float64; b : (N, K) float64.
+
+    Returns
+    -------
+    (M, N) float64.
+    """
+    step = max(1, budget // max(a.shape[0] * b.shape[0], 1))
+    out = a[:, :step] @ b[:, :step].T
+    for s in range(step, a.shape[1], step):
+        out += a[:, s:s + step] @ b[:, s:s + step].T
+    return out
+
+
 def local_similarity(a: MCCTemplate, b: MCCTemplate, p: MCCParams = DEFAULT_MCC) -> np.ndarray:
     """Local similarity of every pair of valid cylinders (eq. 9-10), as matrix products.
 
@@ -209,10 +231,10 @@ def local_similarity(a: MCCTemplate, b: MCCTemplate, p: MCCParams = DEFAULT_MCC)
     """
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)))
-    na2 = a.sq_cells @ b.cell_valid.T                               # ||c_a|b||^2
-    nb2 = a.cell_valid @ b.sq_cells.T                               # ||c_b|a||^2
-    ab = a.values @ b.values.T                                      # <c_a, c_b> on common cells
-    common = a.cell_valid @ b.cell_valid.T                          # matchable spatial cells
+    na2 = dot_t(a.sq_cells, b.cell_valid)                           # ||c_a|b||^2
+    nb2 = dot_t(a.cell_valid, b.sq_cells)                           # ||c_b|a||^2
+    ab = dot_t(a.values, b.values)                                  # <c_a, c_b> on common cells
+    common = dot_t(a.cell_valid, b.cell_valid)                      # matchable spatial cells
     na, nb = np.sqrt(np.maximum(na2, 0)), np.sqrt(np.maximum(nb2, 0))
     diff = np.sqrt(np.maximum(na2 + nb2 - 2 * ab, 0))
     den = na + nb
