@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from core.errors import InputError
 from core.finger import FingerKind
@@ -256,3 +257,22 @@ def test_weak_relief_and_bad_relief():
     assert np.abs(weak.relief(u, w)).max() <= 0.0075 + 1e-12
     with pytest.raises(InputError):
         make_surface(relief=-0.1)
+
+
+
+@settings(max_examples=25, deadline=None)
+@given(width=st.floats(12.0, 24.0), ratio=st.floats(0.7, 0.9), length=st.floats(24.0, 32.0),
+       taper=st.floats(0.0, 0.2), cap_frac=st.floats(0.35, 0.55), seed=st.integers(0, 2 ** 16))
+def test_property_charts_invert_and_normals_point_out_for_any_shape(width, ratio, length, taper, cap_frac, seed):
+    shape = FingerShape("index", width, ratio, length, taper, cap_frac * width)
+    u_range, w_range = print_domain(shape)
+    surf = FingerSurface(shape, RingPattern(u_range, w_range), 0.05)
+    u, w = random_skin_points(surf, n=300, seed=seed)
+    s, theta = surf.to_s_theta(u, w)
+    u2, w2 = surf.to_uw(s, theta)
+    assert np.max(np.abs(u2 - u)) < 1e-3 and np.max(np.abs(w2 - w)) < 1e-3
+    fr = surf.frame(u, w)
+    axis = np.stack([np.zeros_like(s), s, np.zeros_like(s)], 1)
+    assert np.all(np.sum(fr.normals * (fr.points - axis), 1) > 0)
+    assert np.allclose(np.linalg.norm(fr.t_u, axis=1), 1.0)
+    assert u_range[1] < surf.half_perimeter(surf.length_w_mm)        # ridges stop before the nail
