@@ -4,7 +4,8 @@ Runs, on one phantom scan in one process, the paper's Algorithm 1 point by point
 mean, SVD) and the project's implementation; prints each stage's time, the speed ratio and the
 correlation of the two depth fields. ``--json`` prints one JSON object.
 
-Usage: ``python benchmarks/unwrap.py [--seed S] [--kind K] [--spacing MM] [--reference-points N]``
+Usage: ``python benchmarks/unwrap.py [--seed S] [--kind K] [--spacing MM] [--reference-points N]``;
+``--figures docs/pipeline/img`` writes the documentation figures instead.
 """
 from __future__ import annotations
 
@@ -104,6 +105,42 @@ def run(seed: int = 1, kind: str = "index", spacing_mm: float = 0.027, side: str
     }
 
 
+def write_figures(out_dir: str | Path, seed: int = 1, kind: str = "index", scale: float = 0.5) -> dict:
+    """Write the documentation figures: for a frontal scan (roll 0) and a side scan (the phantom's
+    left view) of one phantom, the orthographic visualisation and the unwrapped image side by side
+    (``unwrap-frontal.png``, ``unwrap-side.png``), resized by ``scale`` (0.5: 250 ppi)."""
+    import cv2
+
+    from core.phantom.scan import simulate_scan
+    from core.pose import Pose
+    from core.views import generic_view
+    from station.evaluation.unwrap import phantom_scans
+
+    surface, _, scans = phantom_scans(seed, kind, 0.033, sides=("scan-left",))
+    frontal = simulate_scan(surface, np.random.default_rng(seed), name="scan-left", spacing_mm=0.033,
+                            pose=Pose.from_euler_deg(0.0, 3.0, 0.0, translation=(0.0, 0.0, -100.0)))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    info = {}
+    for label, scan in (("frontal", frontal), ("side", scans[0])):
+        r = generic_view(scan.cloud)
+        a, b = r.view.image.pixels, r.unwrapped.image.pixels
+        h = max(a.shape[0], b.shape[0])
+        gap = np.full((h, 12), 255, np.uint8)
+        pad = lambda im: np.vstack([im, np.zeros((h - im.shape[0], im.shape[1]), np.uint8)])  # noqa: E731
+        both = np.hstack([pad(a), gap, pad(b)])
+        both = cv2.resize(both, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        path = out_dir / f"unwrap-{label}.png"
+        cv2.imwrite(str(path), both, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        info[label] = {"points": len(scan.cloud), "roll_deg": scan.pose.euler_deg[0],
+                       "view_px": list(a.shape), "unwrapped_px": list(b.shape),
+                       "view_width_mm": float(r.view.mask.any(axis=0).sum() * r.view.pitch_mm),
+                       "unwrapped_width_mm": float(r.unwrapped.image.mask.any(axis=0).sum()
+                                                   * r.unwrapped.pitch_mm),
+                       "file": str(path), "bytes": path.stat().st_size}
+    return info
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=1)
@@ -117,7 +154,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="points computed by the literal reference (time extrapolated to all)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--figures", metavar="DIR", help="write the documentation figures to DIR and stop")
     args = p.parse_args(argv)
+    if args.figures:
+        print(json.dumps(write_figures(args.figures, args.seed, args.kind), indent=1))
+        return 0
     res = run(args.seed, args.kind, args.spacing, args.scan, args.radius, args.ppi,
               args.reference_points, args.repeats)
     if args.json:

@@ -695,11 +695,12 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
         sy, sx = np.nonzero(todo & (wk >= 3) & (np.abs(ox) <= 0.34) & (np.abs(oy) <= 0.34))
         if len(sy) == 0:
             break
-        vals = np.empty((len(sy), out.shape[2]))
-        for c in range(out.shape[2]):
-            acc = cv2.filter2D(np.where(have, out[:, :, c], 0.0), -1, box, borderType=cv2.BORDER_CONSTANT)
-            vals[:, c] = acc[sy, sx] / wk[sy, sx]
-        out[sy, sx] = vals
+        r0, r1 = max(sy.min() - 1, 0), sy.max() + 2          # only the rows that need it
+        band = out[r0:r1] * hv[r0:r1, :, None]
+        acc = cv2.filter2D(band, -1, box, borderType=cv2.BORDER_CONSTANT)
+        if acc.ndim == 2:
+            acc = acc[:, :, None]
+        out[sy, sx] = acc[sy - r0, sx] / wk[sy, sx, None]
         have = have.copy()
         have[sy, sx] = True
         todo = region & ~have
