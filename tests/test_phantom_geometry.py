@@ -30,7 +30,8 @@ class RingPattern:
                                         type=rng.integers(1, 3, n))
 
     def _inside(self, u, w):
-        return (u >= self.u_range_mm[0]) & (u <= self.u_range_mm[1]) & (w >= self.w_range_mm[0]) & (w <= self.w_range_mm[1])
+        (u0, u1), (w0, w1) = self.u_range_mm, self.w_range_mm
+        return (u >= u0) & (u <= u1) & (w >= w0) & (w <= w1)
 
     def sample(self, u, w):
         u, w = np.broadcast_arrays(np.asarray(u, float), np.asarray(w, float))
@@ -136,9 +137,10 @@ def test_w_is_arc_length_along_the_pad_centre_line(surface):
 def test_small_step_in_u_has_its_3d_length_everywhere_and_w_steps_on_the_pad(surface):
     u, w = random_skin_points(surface, theta_max=np.pi * 0.95, w_min=0.5)
     d = 0.01
-    pu = np.linalg.norm(surface.point_at(u + d, w, with_relief=False) - surface.point_at(u, w, with_relief=False), axis=1)
+    base = surface.point_at(u, w, with_relief=False)
+    pu = np.linalg.norm(surface.point_at(u + d, w, with_relief=False) - base, axis=1)
     assert np.max(np.abs(pu / d - 1.0)) < 1e-3                                # u is exact arc length
-    pw = np.linalg.norm(surface.point_at(u, w + d, with_relief=False) - surface.point_at(u, w, with_relief=False), axis=1)
+    pw = np.linalg.norm(surface.point_at(u, w + d, with_relief=False) - base, axis=1)
     theta = surface.to_s_theta(u, w)[1]
     pad = (np.abs(theta) < np.radians(40)) & (w > surface.shape.cap_mm + 1.0)
     assert np.max(np.abs(pw[pad] / d - 1.0)) < 0.03                          # near-isometry on the pad

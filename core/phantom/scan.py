@@ -112,7 +112,8 @@ def splat_samples(col: np.ndarray, row: np.ndarray, depth: np.ndarray, jac: np.n
     clipped = bool(ic.min() < k or ir.min() < k or ic.max() + k >= bw or ir.max() + k >= bh)
     zbuf = np.full(bh * bw, -np.inf)
     win = np.full(bh * bw, -1, np.int64)
-    offs = [(dx, dy) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dx * dx + dy * dy <= (radius_px + 0.5) ** 2]
+    reach = (radius_px + 0.5) ** 2
+    offs = [(dx, dy) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dx * dx + dy * dy <= reach]
     offs.sort(key=lambda o: o[0] * o[0] + o[1] * o[1])
     r2 = radius_px * radius_px
     fc, fr = (cs - ic).astype(np.float32), (rs - ir).astype(np.float32)   # in [-0.5, 0.5]
