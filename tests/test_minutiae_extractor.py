@@ -167,3 +167,22 @@ def test_non_image_file_is_a_typed_error(tmp_path):
     bad.write_text("this is not an image")
     with pytest.raises(ImageFormatError):
         read_image(bad, default_ppi=500)
+
+
+def test_pattern_with_too_many_breaks_is_not_a_fingerprint():
+    y, x = np.mgrid[0:300, 0:300]
+    checker = ((x + y) % 2 * 255).astype(np.uint8)
+    r = get_extractor().extract(FingerImage(checker))
+    assert r.minutiae == [] and "candidates" in r.reason
+
+
+@needs_data
+def test_the_minutiae_count_is_capped_best_quality_first():
+    from dataclasses import replace
+    from core.minutiae.extractor import CONTACT, FpstationExtractor
+
+    img = fvc("101_1")
+    full = FpstationExtractor().extract(img).minutiae
+    capped = FpstationExtractor(replace(CONTACT, max_minutiae=5)).extract(img).minutiae
+    assert len(capped) == 5
+    assert sorted(m.quality for m in capped) == sorted(m.quality for m in full)[-5:]

@@ -188,3 +188,14 @@ def test_blocked_product_equals_the_plain_product():
     for m, n, k in [(1, 1, 1), (35, 34, 1536), (60, 3, 257), (2, 90, 5000)]:
         a, b = rng.random((m, k)), rng.random((n, k))
         assert np.allclose(dot_t(a, b), a @ b.T)
+
+
+def test_a_full_iso_template_builds_and_matches_quickly():
+    import time
+
+    a = random_minutiae(255, seed=13, size=800)
+    t0 = time.perf_counter()
+    ta = build_template(a)
+    r = match(ta, ta)
+    assert time.perf_counter() - t0 < 20
+    assert len(ta) > 200 and r.score > 0.9

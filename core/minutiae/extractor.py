@@ -51,6 +51,10 @@ class ExtractionParams:
     min_area : a foreground smaller than this (pixels^2 at 500 ppi) gives no minutiae.
     min_side, max_pixels : smallest image side (pixels at 500 ppi) and the largest image
         (pixels, unscaled) the extractor accepts.
+    max_candidates : more raw crossing-number candidates than this per 100 000 foreground
+        pixels (at 500 ppi) means the image is not a fingerprint (a finger has a few hundred).
+    max_minutiae : at most this many minutiae are returned, the best quality first (255 is the
+        most an ISO/IEC 19794-2 view can hold).
     """
 
     ridges_dark: bool = True
@@ -78,6 +82,8 @@ class ExtractionParams:
     min_area: int = 4000
     min_side: int = 48
     max_pixels: int = 4_000_000
+    max_candidates: int = 1500
+    max_minutiae: int = 255
 
 
 CONTACT = ExtractionParams()
@@ -266,9 +272,19 @@ class FpstationExtractor(MinutiaeExtractor):
         skel = thin(ridges)
         t["thin"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        xy, kind, angle = self._minutiae(skel, mask, theta, coh, period, s, p)
+        cn = crossing_number(skel)
         dist = pp.border_distance(mask)
+        cand = detect(skel, dist >= 2)
+        limit = p.max_candidates * mask.sum() / (1e5 * s * s)
+        if len(cand.xy) > limit:
+            return _empty(image, f"{len(cand.xy)} minutia candidates: far more ridge breaks than "
+                                 "a fingerprint has (noise, text or a pattern that is not a finger)",
+                          mask=mask if self.keep_maps else None)
+        xy, kind, angle = self._minutiae(skel, cn, cand, dist, theta, coh, period, s, p)
         q = pp.quality(xy, coh, dist, p.border * s)
+        if len(xy) > p.max_minutiae:
+            best = np.argsort(-q, kind="stable")[:p.max_minutiae]
+            xy, kind, angle, q = xy[best], kind[best], angle[best], q[best]
         t["minutiae"] = time.perf_counter() - t0
         minutiae = [Minutia(float(x), float(y), float(-a), MinutiaType.ENDING if k == 1
                             else MinutiaType.BIFURCATION, int(qq))
@@ -283,11 +299,8 @@ class FpstationExtractor(MinutiaeExtractor):
                                 skeleton=skel if keep else None, period=period, timings=t)
 
     @staticmethod
-    def _minutiae(skel, mask, theta, coh, period, s, p: ExtractionParams):
-        """Detect, trace, filter: (N, 2) int xy, (N,) kind (1/3), (N,) image angles."""
-        cn = crossing_number(skel)
-        dist = pp.border_distance(mask)
-        cand = detect(skel, dist >= 2)
+    def _minutiae(skel, cn, cand, dist, theta, coh, period, s, p: ExtractionParams):
+        """Trace and filter candidates: (N, 2) int xy, (N,) kind (1/3), (N,) image angles."""
         long_len = int(np.ceil(max(p.spur_len, p.bridge_len, p.direction_len) * period))
         tr = pp.trace_candidates(skel, cn, cand, long_len)
         angle = pp.minutia_angles(tr, theta, coh, int(round(p.direction_len * period)))

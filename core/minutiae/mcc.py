@@ -168,19 +168,24 @@ def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> 
     in_circle = np.hypot(off[:, 0], off[:, 1]) <= p.radius         # (C,)
     hull_ok = (hull_distance(xy, centres.reshape(-1, 2)) <= p.omega).reshape(n, ncell)
     cell_ok = hull_ok & in_circle[None]
-    # neighbour contributions: (N cylinders, C cells, N neighbours)
-    d2 = ((centres[:, :, None, :] - xy[None, None, :, :]) ** 2).sum(-1)
-    near = d2 <= (3 * p.sigma_s) ** 2
-    near &= ~np.eye(n, dtype=bool)[:, None, :]
-    gs = np.where(near, np.exp(-d2 / (2 * p.sigma_s ** 2)) / (p.sigma_s * np.sqrt(2 * np.pi)), 0.0)
     dd = 2 * np.pi / p.nd
     phik = -np.pi + (np.arange(1, p.nd + 1) - 0.5) * dd            # (ND,)
     dtheta = _dphi(ang[:, None], ang[None, :])                     # (N, N) eq. 8 argument
     alpha = _dphi(phik[None, None, :], dtheta[:, :, None])         # (N, N, ND)
     k = p.sigma_d * np.sqrt(2)
     gd = 0.5 * (erf((alpha + dd / 2) / k) - erf((alpha - dd / 2) / k))
-    total = np.einsum("mcn,mnk->mck", gs, gd)                      # (N, C, ND)
-    values = psi(total, p.mu_psi, p.tau_psi) * cell_ok[:, :, None]
+    values = np.empty((n, ncell, p.nd))
+    # neighbour contributions in blocks of cylinders: (block, C cells, N neighbours) at a time
+    block = max(1, 2_000_000 // (ncell * n))
+    for s0 in range(0, n, block):
+        sl = slice(s0, min(n, s0 + block))
+        d2 = ((centres[sl, :, None, :] - xy[None, None, :, :]) ** 2).sum(-1)
+        near = d2 <= (3 * p.sigma_s) ** 2
+        near &= ~np.eye(n, dtype=bool)[sl, None, :]
+        gs = np.where(near, np.exp(-d2 / (2 * p.sigma_s ** 2)) / (p.sigma_s * np.sqrt(2 * np.pi)),
+                      0.0)
+        total = np.einsum("mcn,mnk->mck", gs, gd[sl])              # eq. 5-7 before Psi
+        values[sl] = psi(total, p.mu_psi, p.tau_psi) * cell_ok[sl, :, None]
     # validity of whole cylinders
     neigh = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
     count = (neigh <= p.radius + 3 * p.sigma_s).sum(axis=1) - 1

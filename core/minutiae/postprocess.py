@@ -1,6 +1,6 @@
 """False-minutia removal and the direction and quality of each minutia.
 
-Every rule is one function over arrays of candidates (vectorised over minutiae and pairs):
+Every rule is one function over arrays of candidates (vectorised; pairs through a k-d tree):
 border, spurs and short ridges, bridges, broken ridges, clusters.
 """
 from __future__ import annotations
@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from core.minutiae.detect import Candidates, Trace, branch_starts, trace
 
@@ -176,16 +177,20 @@ def broken_ridges(xy: np.ndarray, kind: np.ndarray, angle: np.ndarray, max_dist:
     if e.size < 2:
         return bad
     p = xy[e].astype(np.float64)
-    d = p[None, :, :] - p[:, None, :]                                # (E, E, 2) from i to j
-    dist = np.linalg.norm(d, axis=2)
+    pairs = cKDTree(p).query_pairs(max_dist, output_type="ndarray")      # (P, 2), i < j
+    if len(pairs) == 0:
+        return bad
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = p[j] - p[i]
     a = angle[e]
     tol = np.deg2rad(max_angle_deg)
-    opposite = _adiff(a[:, None], a[None, :] + np.pi) < tol
-    seg = np.arctan2(d[..., 1], d[..., 0])
-    # ending i's ridge points away from j: i's direction is opposite to the segment i -> j
-    along = _adiff(a[:, None], seg + np.pi) < tol
-    pair = (dist <= max_dist) & (dist > 0) & opposite & along & along.T
-    bad[e] = pair.any(axis=1)
+    seg = np.arctan2(d[:, 1], d[:, 0])                                   # direction i -> j
+    opposite = _adiff(a[i], a[j] + np.pi) < tol
+    # each ending's ridge points away from the other one
+    along = (_adiff(a[i], seg + np.pi) < tol) & (_adiff(a[j], seg) < tol)
+    hit = opposite & along & (np.hypot(d[:, 0], d[:, 1]) > 0)
+    bad[e[i[hit]]] = True
+    bad[e[j[hit]]] = True
     return bad
 
 
@@ -198,9 +203,9 @@ def clusters(xy: np.ndarray, radius: float, max_neighbours: int) -> np.ndarray:
     """
     if len(xy) == 0:
         return np.zeros(0, bool)
-    p = xy.astype(np.float64)
-    dist = np.linalg.norm(p[:, None] - p[None, :], axis=2)
-    return (dist <= radius).sum(axis=1) - 1 > max_neighbours
+    tree = cKDTree(xy.astype(np.float64))
+    count = tree.query_ball_point(xy.astype(np.float64), radius, return_length=True)
+    return count - 1 > max_neighbours
 
 
 def border_distance(mask: np.ndarray) -> np.ndarray:
@@ -232,9 +237,9 @@ def _nearest(xy: np.ndarray, pts: np.ndarray, radius: float) -> np.ndarray:
     """Index of the candidate nearest each point within ``radius`` (-1 when none)."""
     if len(pts) == 0 or len(xy) == 0:
         return -np.ones(len(pts), np.intp)
-    d = np.linalg.norm(pts[:, None, :].astype(float) - xy[None, :, :].astype(float), axis=2)
-    j = np.argmin(d, axis=1)
-    return np.where(d[np.arange(len(pts)), j] <= radius, j, -1)
+    d, j = cKDTree(xy.astype(np.float64)).query(pts.astype(np.float64),
+                                                distance_upper_bound=radius)
+    return np.where(np.isfinite(d), j, -1).astype(np.intp)
 
 
 def _adiff(a, b):
