@@ -45,7 +45,7 @@ class SimulationProfile:
     photo_size: tuple[int, int]
     contact_frames: int
     contact_size_px: tuple[int, int] = (640, 640)
-    contact_coarse_mm: float = 0.12
+    contact_coarse_mm: float = 0.15
 
 
 FULL = SimulationProfile("full", scan_spacing_mm=0.033, photo_size=(1200, 1600), contact_frames=80)
