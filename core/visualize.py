@@ -281,6 +281,21 @@ def _exact_sums(points: np.ndarray, radius_mm: float, chunk: int = 20000) -> np.
 
 # ---- grid method ---------------------------------------------------------------------------
 
+class _CellNormals(np.ndarray):
+    """Per-point coarse normals (N, 3) that also remember their cells: ``cell_normals`` (C, 3) and
+    ``cell_of`` (N,), so per-direction grouping can be done per cell instead of per point."""
+
+    def __new__(cls, per_point, cell_normals, cell_of):
+        obj = np.asarray(per_point).view(cls)
+        obj.cell_normals = cell_normals
+        obj.cell_of = cell_of
+        return obj
+
+    def __array_finalize__(self, obj):
+        self.cell_normals = getattr(obj, "cell_normals", None)
+        self.cell_of = getattr(obj, "cell_of", None)
+
+
 def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
     """Smooth outward normals per point for grouping and orientation, or None if unavailable.
 
@@ -295,12 +310,13 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
         if np.all(np.isfinite(nrm)) and np.all(length > 1e-9):
             return nrm / length
     pitch = 2.0 * radius_mm
-    lo = points[:, :2].min(axis=0)
-    ij = np.floor((points[:, :2] - lo) / pitch).astype(np.int64)
-    w, h = ij.max(axis=0) + 1
+    px, py = points[:, 0], points[:, 1]
+    ix = ((px - px.min()) * (1.0 / pitch)).astype(np.int64)
+    iy = ((py - py.min()) * (1.0 / pitch)).astype(np.int64)
+    w, h = int(ix.max()) + 1, int(iy.max()) + 1
     if w * h > 4e7:
         return None
-    flat = ij[:, 1] * w + ij[:, 0]
+    flat = iy * w + ix
     cnt = np.bincount(flat, minlength=w * h)
     zmean = np.bincount(flat, weights=points[:, 2], minlength=w * h) / np.maximum(cnt, 1)
     zvar = np.bincount(flat, weights=points[:, 2] ** 2, minlength=w * h) / np.maximum(cnt, 1) - zmean ** 2
@@ -314,7 +330,7 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
     gy, gx = np.gradient(zgrid, pitch)
     cell_n = np.stack([-gx.ravel(), -gy.ravel(), np.ones(w * h)], axis=1)
     cell_n /= np.linalg.norm(cell_n, axis=1, keepdims=True)
-    return cell_n[flat]          # the normal of the point's coarse cell (pitch 2 r)
+    return _CellNormals(cell_n[flat], cell_n, flat)   # each point: its coarse cell's (pitch 2 r)
 
 
 def _fill_nearest(values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -406,10 +422,15 @@ def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
     Returns count (N,), ``c - p`` (N, 3) and unit normals (N, 3), as :func:`_pca_from_sums`.
     """
     n = len(points)
-    ids, centres = _direction_bins(coarse, bin_deg)
+    if getattr(coarse, "cell_of", None) is not None and coarse.cell_normals is not None \
+            and len(coarse.cell_of) == n:
+        cell_ids, centres = _direction_bins(coarse.cell_normals, bin_deg)
+        ids = cell_ids[coarse.cell_of]
+    else:
+        ids, centres = _direction_bins(np.asarray(coarse), bin_deg)
     order = np.argsort(ids.astype(np.int16) if ids.max() < 32000 else ids, kind="stable")
     sorted_ids = ids[order]
-    present = np.unique(sorted_ids)
+    present = np.flatnonzero(np.bincount(sorted_ids))
     starts = np.searchsorted(sorted_ids, present, side="left")
     stops = np.searchsorted(sorted_ids, present, side="right")
     slot = {int(b): (int(a), int(e)) for b, a, e in zip(present, starts, stops)}
@@ -659,7 +680,7 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
     """Fill ``region & ~known`` by linear interpolation (the paper's "interpolation").
 
     Narrow gaps (pixels with at least 3 known 8-neighbours around them, two passes) take the
-    mean of those neighbours; larger holes are filled piecewise linearly over a Delaunay triangulation
+    mean of those neighbours, as do leftover specks of up to 6 pixels; larger holes are filled piecewise linearly over a Delaunay triangulation
     of the known pixels around them (exact for linear fields); what neither reaches takes the
     nearest known value.
 
@@ -673,7 +694,6 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
     (H, W, C) float64: ``values`` where known, interpolated in the rest of ``region``,
     unchanged elsewhere.
     """
-    from scipy.interpolate import LinearNDInterpolator
     from scipy.ndimage import distance_transform_edt
 
     out = np.array(values, dtype=np.float64, copy=True)
@@ -706,21 +726,53 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
         todo = region & ~have
     ty, tx = np.nonzero(todo)
     filled = np.full((len(ty), out.shape[2]), np.nan)
-    is_small = np.zeros(len(ty), bool)
+    # what is left in components of a few pixels (dropout along the flanks): plain mean of the
+    # known neighbours, then larger holes by Delaunay
+    n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(todo.astype(np.uint8), connectivity=8)
+    small_lab = stats[:, cv2.CC_STAT_AREA] <= 6
+    small_lab[0] = False
+    is_small = small_lab[labels[ty, tx]]
+    if is_small.any():
+        hv = have.astype(np.float64)
+        wk = cv2.filter2D(hv, -1, box, borderType=cv2.BORDER_CONSTANT)
+        acc = cv2.filter2D(out * hv[:, :, None], -1, box, borderType=cv2.BORDER_CONSTANT)
+        if acc.ndim == 2:
+            acc = acc[:, :, None]
+        sy, sx = ty[is_small], tx[is_small]
+        ok = wk[sy, sx] > 0
+        idx = np.flatnonzero(is_small)[ok]
+        filled[idx] = acc[sy[ok], sx[ok]] / wk[sy[ok], sx[ok], None]
     big = ~is_small
     if big.any():
-        # larger holes: piecewise linear over a Delaunay triangulation of their rims
-        gap = np.zeros(todo.shape, np.uint8)
-        gap[ty[big], tx[big]] = 1
-        gap = cv2.dilate(gap, np.ones((5, 5), np.uint8)) > 0
-        ry, rx = np.nonzero(have & gap)
-        if len(ry) >= 3:
-            jitter = np.random.default_rng(0).uniform(-1e-3, 1e-3, (len(ry), 2))
-            try:
-                interp = LinearNDInterpolator(np.stack([rx, ry], 1) + jitter, out[ry, rx])
-                filled[big] = interp(np.stack([tx[big], ty[big]], 1).astype(np.float64))
-            except Exception:  # degenerate rim (collinear): nearest below
-                pass
+        # larger holes, one at a time: a quadratic least-squares surface through the known pixels
+        # around the hole (its rim, 2 pixels wide), exact for linear and quadratic fields
+        rows_of = np.flatnonzero(big)
+        labs = labels[ty[rows_of], tx[rows_of]]
+        order = np.argsort(labs, kind="stable")
+        rows_of, labs = rows_of[order], labs[order]
+        cuts = np.flatnonzero(np.diff(labs)) + 1
+        for part in np.split(rows_of, cuts):
+            lab = labels[ty[part[0]], tx[part[0]]]
+            x0, y0 = stats[lab, cv2.CC_STAT_LEFT], stats[lab, cv2.CC_STAT_TOP]
+            x1 = x0 + stats[lab, cv2.CC_STAT_WIDTH]
+            y1 = y0 + stats[lab, cv2.CC_STAT_HEIGHT]
+            ya, yb, xa, xb = max(y0 - 2, 0), y1 + 2, max(x0 - 2, 0), x1 + 2
+            hole = (labels[ya:yb, xa:xb] == lab).astype(np.uint8)
+            ring = (cv2.dilate(hole, np.ones((5, 5), np.uint8)) > 0) & have[ya:yb, xa:xb]
+            ry, rx = np.nonzero(ring)
+            if len(ry) < 3:
+                continue
+            cx, cy, sc = rx.mean(), ry.mean(), max(float(np.ptp(rx) + np.ptp(ry)), 1.0)
+
+            def design(xx, yy):
+                u, w = (xx - cx) / sc, (yy - cy) / sc
+                cols = [np.ones_like(u), u, w]
+                if len(ry) >= 12:
+                    cols += [u * u, u * w, w * w]
+                return np.stack(cols, axis=1)
+
+            coef = np.linalg.lstsq(design(rx + xa, ry + ya), out[ry + ya, rx + xa], rcond=None)[0]
+            filled[part] = design(tx[part].astype(float), ty[part].astype(float)) @ coef
     miss = ~np.all(np.isfinite(filled), axis=1)
     if miss.any():
         _, (iy, ix) = distance_transform_edt(~have, return_indices=True)

@@ -302,7 +302,7 @@ def test_fill_holes_interpolates_linear_fields_exactly():
     known = np.ones((30, 30), bool)
     known[10:14, 12:16] = False
     out = fill_holes(np.where(known[..., None], vals, 0), known, np.ones_like(known))
-    np.testing.assert_allclose(out[10:14, 12:16, 0], vals[10:14, 12:16, 0], atol=0.01)  # 1e-3 px jitter
+    np.testing.assert_allclose(out[10:14, 12:16, 0], vals[10:14, 12:16, 0], atol=1e-9)
 
 
 def test_equalisation_spreads_grey_levels_over_the_mask_only():
