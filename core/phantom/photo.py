@@ -134,7 +134,8 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     sampled analytically; the shading normal is the base normal tilted by 45-85 % of the relief
     gradient (subsurface scattering softens the ridges' shading),
     lit by a key light (Lambert + Blinn-Phong) and ambient light, with a random skin tone and
-    valleys slightly darker. Then a background, defocus blur, noise and JPEG at fixed quality
+    valleys slightly darker. Then a background, defocus blur growing with the distance from a
+    random focus distance near the finger's (depth of field), noise and JPEG at fixed quality
     (deterministic bytes).
 
     Parameters
@@ -220,8 +221,17 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     img[pix] = shade
     img = img.reshape(height, width, 3)
     mask = mask.reshape(height, width)
-    scale = max(width, height) / 1600.0
-    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.6, 1.2) * max(scale, 0.75))
+    # defocus: sharp at the focus distance, blurrier away from it (shallow macro depth of field)
+    scale = max(max(width, height) / 1600.0, 0.75)
+    sigma0 = rng.uniform(0.6, 1.2) * scale
+    sigma1 = sigma0 + 2.5 * scale
+    dist_px = -p[wi, 2]
+    focus = float(np.median(dist_px)) + rng.uniform(-1.5, 1.5)
+    blur_per_mm = rng.uniform(0.1, 0.35) * scale              # extra sigma (px) per mm out of focus
+    t = np.ones(height * width, np.float32)
+    t[pix] = np.clip(blur_per_mm * np.abs(dist_px - focus) / (sigma1 - sigma0), 0.0, 1.0)
+    t = cv2.GaussianBlur(t.reshape(height, width), (0, 0), sigma1)[..., None]
+    img = (1.0 - t) * cv2.GaussianBlur(img, (0, 0), sigma0) + t * cv2.GaussianBlur(img, (0, 0), sigma1)
     img += np.float32(rng.uniform(1.5, 4.0)) * rng.standard_normal(img.shape, dtype=np.float32)
     rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     okj, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
