@@ -262,6 +262,22 @@ def test_contact_area_in_range_and_increasing_with_pressure(press):
         assert imp.mask.sum() * (25.4 / 500) ** 2 == pytest.approx(imp.area_mm2)
 
 
+def test_contact_pose_puts_the_first_contact_point_on_the_platen(finger, press):
+    imp = press[1.0]
+    surf = finger.surface
+    fc = imp.pose.apply(surf.point_at(*imp.first_contact_uw, with_relief=False)[None])[0]
+    assert abs(fc[2]) < 1e-9                                            # touches the platen z = 0
+    base = surf.sample(0.1)
+    z = imp.pose.apply(base.points - base.relief[:, None] * base.normals)[:, 2]
+    assert z.max() < 1e-4                                               # nothing goes through it
+    col, row = np.rint(imp.first_contact_px).astype(int)
+    assert imp.mask[row, col]
+    assert np.hypot(*(imp.uw[row, col] - imp.first_contact_uw)) < 0.06
+    # the undeformed contact region is what lies within the pressing depth of the platen
+    inside = imp.pose.apply(surf.point_at(imp.uw[imp.mask][:, 0], imp.uw[imp.mask][:, 1], with_relief=False))[:, 2]
+    assert inside.min() >= -imp.depth_mm - 0.01
+
+
 def test_normal_pressure_frame_holds_30_to_80_true_minutiae(press):
     assert 30 <= press[1.0].minutiae_inside.sum() <= 80
 
