@@ -375,6 +375,12 @@ def test_rolling_sequence_rolls_across_the_platen(finger):
     assert np.median(spread) < 40                                     # pixels (distortion, flattening)
     for k in c.sampled:
         assert c.uw_maps[int(k)].shape == (640, 640, 2)
+        imp = c.impression(k)
+        col, row = np.rint(imp.first_contact_px).astype(int)
+        assert imp.mask[row, col] and np.hypot(*(imp.uw[row, col] - imp.first_contact_uw)) < 0.06
+    assert np.all(np.diff(c.first_contact_uw[:, 0]) < 0)                # the contact rolls to -u
+    with pytest.raises(InputError):
+        c.impression(len(c.frames))
 
 
 def test_sampled_indices_are_uniform():

@@ -155,6 +155,8 @@ class ContactSequence:
     area_mm2 : (F,) contact areas, mm^2.
     depth_mm : (F,) pressing depths, mm.
     pressure : the nominal relative pressure.
+    first_contact_uw : (F, 2) skin coordinates of each frame's first-contact point, mm.
+    first_contact_px : (F, 2) (col, row) of each frame's first-contact point.
     ppi : 500.
     """
 
@@ -172,7 +174,19 @@ class ContactSequence:
     area_mm2: np.ndarray
     depth_mm: np.ndarray
     pressure: float
+    first_contact_uw: np.ndarray
+    first_contact_px: np.ndarray
     ppi: float = CONTACT_PPI
+
+    def impression(self, i: int) -> ContactImpression:
+        """Frame ``i`` as a :class:`ContactImpression` (``uw`` is None unless it was kept)."""
+        i = int(i)
+        if not 0 <= i < len(self.frames):
+            raise InputError(f"frame {i} is not in this {len(self.frames)}-frame sequence")
+        return ContactImpression(self.frames[i], self.masks[i], self.poses[i], self.uw_maps.get(i),
+                                 self.minutiae_px[i], self.minutiae_direction[i], self.minutiae_inside[i],
+                                 float(self.area_mm2[i]), float(self.depth_mm[i]),
+                                 self.first_contact_uw[i], self.first_contact_px[i])
 
 
 def _bilinear(arr: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
@@ -229,7 +243,7 @@ class _ContactModel:
 
     def render(self, rot: np.ndarray, place_xy: tuple[float, float], depth_mm: float,
                distortion: ElasticDistortion, t_seq: float, rng: np.random.Generator, *,
-               keep_uw: bool, style: dict) -> ContactImpression:
+               keep_uw: bool, style: dict, first_uw: tuple[float, float] | None = None) -> ContactImpression:
         """One impression at rotation ``rot`` with the first contact placed at ``place_xy`` (mm).
 
         Steps: (1) slopes of the undeformed finger over a 0.2 mm platen grid and arc-length maps
@@ -240,7 +254,7 @@ class _ContactModel:
         crests touch within the pressing depth; (4) the true minutiae through the same maps.
         """
         surf = self.surface
-        uc, wc = self.first_contact(rot)
+        uc, wc = self.first_contact(rot) if first_uw is None else first_uw
         bc = surf.point_at(uc, wc, with_relief=False)
         trans = np.array([place_xy[0], place_xy[1], 0.0]) - rot @ bc
         pose = Pose(rot, trans)
@@ -473,18 +487,21 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
     keep = set(range(n_frames)) if keep_all_uw else set(int(i) for i in sampled)
 
     frames, masks, poses, uw_maps = [], [], [], {}
-    rolls, pitches, yaws, areas, depths, mpx, mdir, mins = [], [], [], [], [], [], [], []
+    rolls, pitches, yaws, areas, depths, mpx, mdir, mins, fcu, fcp = [], [], [], [], [], [], [], [], [], []
     ts = np.linspace(0.0, 1.0, n_frames)
     for i, t in enumerate(ts):   # loop over frames
         roll = -amp + 2.0 * amp * t
         pitch = pitch0 + drift[0] * np.sin(np.pi * t)
         yaw = yaw0 + drift[1] * np.sin(np.pi * t)
         rot = rotation_from_euler(*np.radians([roll, pitch, yaw]))
-        uc, _ = model.first_contact(rot)
+        uc, wc = model.first_contact(rot)
         ca, sa = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
         place = (x_jit - off[0] + uc * ca, y_jit - off[1] + uc * sa)
         depth = depth_from_pressure(pressure * (1.0 + 0.08 * drift[2] * np.sin(np.pi * t)))
-        imp = model.render(rot, place, depth, dist, float(t), noise_rng, keep_uw=i in keep, style=style)
+        imp = model.render(rot, place, depth, dist, float(t), noise_rng, keep_uw=i in keep, style=style,
+                           first_uw=(uc, wc))
+        fcu.append(imp.first_contact_uw)
+        fcp.append(imp.first_contact_px)
         frames.append(imp.image)
         masks.append(imp.mask)
         poses.append(imp.pose)
@@ -500,4 +517,5 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
         mins.append(imp.minutiae_inside)
     return ContactSequence(np.stack(frames), np.stack(masks), tuple(poses), np.array(rolls),
                            np.array(pitches), np.array(yaws), sampled, np.stack(mpx), np.stack(mdir),
-                           np.stack(mins), uw_maps, np.array(areas), np.array(depths), float(pressure))
+                           np.stack(mins), uw_maps, np.array(areas), np.array(depths), float(pressure),
+                           np.stack(fcu), np.stack(fcp))
