@@ -223,3 +223,17 @@ def test_clusters_and_border_distance():
     assert d[0, 0] == 0 and d[10, 10] >= 4 and d[5, 10] == pytest.approx(1, abs=0.1)
     q = pp.quality(np.array([[10, 10]]), np.ones((20, 20), np.float32), d, 2.0)
     assert 50 < q[0] <= 100
+
+
+def test_enhance_foreground_equals_the_full_filter_inside_the_box():
+    from core.minutiae.enhance import enhance_foreground
+
+    img = ridges((160, 160), 9.0, 0.2)
+    theta = np.full(img.shape, 0.2, np.float32)
+    mask = np.zeros(img.shape, bool)
+    mask[60:100, 50:110] = True
+    part = enhance_foreground(img, theta, mask, 9.0, 16, 3.2, 6.3)
+    full = gabor_enhance(img, theta, 9.0, 16, 3.2, 6.3)
+    assert np.allclose(part[60:100, 50:110], full[60:100, 50:110], atol=1e-4)
+    assert np.all(part[:5] == 0)
+    assert not enhance_foreground(img, theta, np.zeros(img.shape, bool), 9.0).any()

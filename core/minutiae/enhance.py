@@ -69,3 +69,31 @@ def gabor_enhance(img: np.ndarray, theta: np.ndarray, period: float, n_bins: int
                             borderType=cv2.BORDER_REFLECT)
         out += np.where(sel_lo, (1 - frac) * resp, 0) + np.where(sel_hi, frac * resp, 0)
     return out
+
+
+def enhance_foreground(img: np.ndarray, theta: np.ndarray, mask: np.ndarray, period: float,
+                       n_bins: int = 16, sigma_across: float | None = None,
+                       sigma_along: float | None = None) -> np.ndarray:
+    """:func:`gabor_enhance` on the bounding box of the foreground (plus the kernel's reach).
+
+    Parameters
+    ----------
+    img, theta : (H, W) float32; mask : (H, W) bool foreground (not empty); period : pixels;
+    n_bins, sigma_across, sigma_along : see :func:`gabor_enhance`.
+
+    Returns
+    -------
+    (H, W) float32, 0 outside the box.
+    """
+    h, w = img.shape
+    ys, xs = np.nonzero(mask)
+    out = np.zeros((h, w), np.float32)
+    if ys.size == 0:
+        return out
+    s_max = max(sigma_across or 0.45 * period, sigma_along or 0.9 * period)
+    m = int(np.ceil(3 * s_max))
+    y0, y1 = max(0, ys.min() - m), min(h, ys.max() + m + 1)
+    x0, x1 = max(0, xs.min() - m), min(w, xs.max() + m + 1)
+    out[y0:y1, x0:x1] = gabor_enhance(img[y0:y1, x0:x1], theta[y0:y1, x0:x1], period, n_bins,
+                                      sigma_across, sigma_along)
+    return out

@@ -19,7 +19,7 @@ from core.minutia import Minutia, MinutiaType
 from core.minutiae import postprocess as pp
 from core.minutiae.binarize import binarize, thin
 from core.minutiae.detect import crossing_number, detect
-from core.minutiae.enhance import gabor_enhance
+from core.minutiae.enhance import enhance_foreground
 from core.minutiae.frequency import ridge_period
 from core.minutiae.orientation import orientation_field
 from core.minutiae.segmentation import normalise, segment
@@ -256,16 +256,9 @@ class FpstationExtractor(MinutiaeExtractor):
                               min_period=p.min_period * s, max_period=p.max_period * s)
         t["frequency"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        # filter only the bounding box of the foreground (plus a margin)
-        ys, xs = np.nonzero(mask)
-        m = int(np.ceil(3 * max(p.gabor_across, p.gabor_along) * period))
-        y0, y1 = max(0, ys.min() - m), min(h, ys.max() + m + 1)
-        x0, x1 = max(0, xs.min() - m), min(w, xs.max() + m + 1)
-        enhanced = np.zeros((h, w), np.float32)
-        enhanced[y0:y1, x0:x1] = gabor_enhance(img[y0:y1, x0:x1], theta[y0:y1, x0:x1], period,
-                                               n_bins=p.gabor_bins,
-                                               sigma_across=p.gabor_across * period,
-                                               sigma_along=p.gabor_along * period)
+        enhanced = enhance_foreground(img, theta, mask, period, n_bins=p.gabor_bins,
+                                      sigma_across=p.gabor_across * period,
+                                      sigma_along=p.gabor_along * period)
         t["enhance"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         ridges = binarize(enhanced, mask, min_area=int(p.min_blob * s * s))
