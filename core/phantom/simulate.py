@@ -123,6 +123,8 @@ class PhantomFinger:
                         "pitch_deg": _json(c.pitch_deg), "yaw_deg": _json(c.yaw_deg),
                         "depth_mm": _json(c.depth_mm), "area_mm2": _json(c.area_mm2),
                         "poses": [p.to_dict() for p in c.poses],
+                        "first_contact_uw_mm": _json(c.first_contact_uw),
+                        "first_contact_px": _json(c.first_contact_px),
                         "minutiae_px": _json(c.minutiae_px), "minutiae_direction": _json(c.minutiae_direction),
                         "minutiae_inside": _json(c.minutiae_inside)},
             "timings_s": dict(self.timings_s),
