@@ -87,3 +87,21 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
 def test_eval_fvc_on_a_folder_without_images(tmp_path, capsys):
     assert main(["eval", "fvc", "--root", str(tmp_path)]) == 1
     assert "no FVC images" in capsys.readouterr().err
+
+
+def test_bad_images_through_the_command(tmp_path, capsys):
+    from PIL import Image
+
+    huge = tmp_path / "huge.png"
+    Image.fromarray(np.zeros((4000, 5000), np.uint8)).save(huge)
+    assert main(["minutiae", str(huge)]) == 1
+    assert "larger than" in capsys.readouterr().err
+    flat = tmp_path / "flat.png"
+    Image.fromarray(np.full((300, 300), 200, np.uint8)).save(flat)
+    assert main(["minutiae", str(flat), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["count"] == 0 and "no ridge area" in info["reason"]
+    empty = tmp_path / "empty.tif"
+    empty.write_bytes(b"")
+    assert main(["minutiae", str(empty)]) == 1
+    assert "error" in capsys.readouterr().err
