@@ -64,7 +64,8 @@ class LocalDepth:
     depth : (N,) float64, mm. ``d = (p - c)^T n`` (eq. def_d), > 0 on ridges; 0 where ``valid``
         is False.
     normals : (N, 3) float64, unit PCA normals (eq. def_n) oriented outward (toward the viewer).
-    centroids : (N, 3) float64, mm, neighbourhood centroids (eq. def_c).
+    centroids : (N, 3) float64, mm, neighbourhood centroids (eq. def_c), or None (the "grid"
+        method does not keep them).
     counts : (N,) int64, neighbourhood sizes (the point itself included).
     valid : (N,) bool, the neighbourhood had at least ``MIN_NEIGHBOURS`` points.
     radius_mm : float, the radius r used.
@@ -73,7 +74,7 @@ class LocalDepth:
 
     depth: np.ndarray
     normals: np.ndarray
-    centroids: np.ndarray
+    centroids: np.ndarray | None
     counts: np.ndarray
     valid: np.ndarray
     radius_mm: float
@@ -89,7 +90,8 @@ class LocalDepth:
         centroids moved; the depth itself is invariant under rigid motions)."""
         if abs(pose.scale - 1.0) > 1e-12:
             raise PointCloudError("local depth can be carried through rigid poses only (scale 1)")
-        return LocalDepth(self.depth, pose.apply_to_vectors(self.normals), pose.apply(self.centroids),
+        cen = None if self.centroids is None else pose.apply(self.centroids)
+        return LocalDepth(self.depth, pose.apply_to_vectors(self.normals), cen,
                           self.counts, self.valid, self.radius_mm, self.method)
 
 
@@ -162,11 +164,12 @@ def local_depth(cloud, radius_mm: float = DEFAULT_RADIUS_MM, *, method: str = "a
     if method == "grid" and coarse is None:
         raise PointCloudError("the cloud is not a height field seen from +z and has no normals: "
                               "use method='exact' or give the cloud normals")
-    if method == "grid":
-        count, m, normals = _grid_pca(points, coarse, radius_mm, cell_mm or radius_mm / 3.0, bin_deg)
-    else:
-        count, m, normals = _pca_from_sums(_exact_sums(points, radius_mm))
     orient = coarse if coarse is not None else np.broadcast_to(_VIEW, points.shape)
+    if method == "grid":
+        count, m, normals, depth = _grid_pca(points, coarse, radius_mm, cell_mm or radius_mm / 3.0,
+                                             bin_deg)
+        return _finish_depth(points, count, m, normals, orient, radius_mm, method, depth)
+    count, m, normals = _pca_from_sums(_exact_sums(points, radius_mm))
     return _finish_depth(points, count, m, normals, orient, radius_mm, method)
 
 
@@ -194,12 +197,15 @@ def _pca_from_sums(sums: np.ndarray):
     return count, m, smallest_eigenvector(cxx, cxy, cxz, cyy, cyz, czz)
 
 
-def _finish_depth(points, count, m, normals, orient, radius_mm, method) -> LocalDepth:
-    """Orient normals outward, compute ``d = (p - c)^T n`` (eq. def_d), flag thin neighbourhoods."""
+def _finish_depth(points, count, m, normals, orient, radius_mm, method, depth=None) -> LocalDepth:
+    """Orient normals outward, compute ``d = (p - c)^T n`` (eq. def_d), flag thin neighbourhoods.
+
+    When ``depth`` is given the normals are already oriented and ``depth`` is ``d``."""
     valid = count >= MIN_NEIGHBOURS - 0.5          # grid counts are area-weighted, not integers
-    flip = np.einsum("ij,ij->i", normals, orient) < 0
-    normals[flip] *= -1.0
-    depth = -np.einsum("ij,ij->i", m, normals)              # (p - c) . n, with m = c - p
+    if depth is None:
+        flip = np.einsum("ij,ij->i", normals, orient) < 0
+        normals[flip] *= -1.0
+        depth = -np.einsum("ij,ij->i", m, normals)          # (p - c) . n, with m = c - p
     bad = ~valid
     if bad.any():
         depth[bad] = 0.0
@@ -212,7 +218,8 @@ def _finish_depth(points, count, m, normals, orient, radius_mm, method) -> Local
             f"only {frac:.0%} of the points have {MIN_NEIGHBOURS} or more neighbours within "
             f"r = {radius_mm} mm (median {med:.0f}): the cloud is too sparse for this radius; "
             "use a larger radius")
-    return LocalDepth(depth, normals, points + m, np.rint(count).astype(np.int64), valid,
+    centroids = None if m is None else points + m
+    return LocalDepth(depth, normals, centroids, np.rint(count).astype(np.int64), valid,
                       float(radius_mm), method)
 
 
@@ -419,7 +426,8 @@ def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
     of its cell: its neighbourhood is the ball around the cell's centre, at most half a cell
     (r / 6 by default) away from the point.
 
-    Returns count (N,), ``c - p`` (N, 3) and unit normals (N, 3), as :func:`_pca_from_sums`.
+    Returns count (N,), None (centroids are not kept), unit normals (N, 3) oriented outward
+    (toward the group's direction) and the depth ``(p - c)^T n`` (N,).
     """
     n = len(points)
     if getattr(coarse, "cell_of", None) is not None and coarse.cell_normals is not None \
@@ -447,8 +455,8 @@ def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
     cell_sorted = cy * cw + cx
     cross = np.ones((3, 3), np.uint8)
     counts = np.empty(n)
-    offsets = np.empty((3, n))
-    normals_out = np.empty((3, n))
+    depth = np.empty(n)
+    normals_out = np.empty((n, 3))
     for b in present:
         a, e = slot[int(b)]
         m_own = e - a
@@ -492,14 +500,15 @@ def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
             sums[:, c] = cv2.filter2D(g, -1, ker, borderType=cv2.BORDER_CONSTANT).ravel()[occupied]
         cell = flat[:m_own]
         cnt, cen, nrm = _pca_from_sums(sums)            # centroid c in the tangent frame
+        nrm[nrm[:, 2] < 0] *= -1.0                       # outward: the bin direction is +z here
         ci = compact[cell]
-        counts[a:e] = cnt[ci]
-        cen_t = cen[ci].T                                  # (3, m_own)
-        offsets[:, a:e] = rot.T @ (cen_t - q[:, :m_own])   # c - p, back in the cloud frame
-        normals_out[:, a:e] = rot.T @ nrm[ci].T
-    inv = np.empty(n, np.int64)
-    inv[order] = np.arange(n)
-    return counts[inv], offsets[:, inv].T, normals_out[:, inv].T
+        idx = order[a:e]
+        off = cen[ci] - q[:, :m_own].T                   # c - p, tangent frame, (m_own, 3)
+        nn = nrm[ci]
+        counts[idx] = cnt[ci]
+        depth[idx] = -(off[:, 0] * nn[:, 0] + off[:, 1] * nn[:, 1] + off[:, 2] * nn[:, 2])
+        normals_out[idx] = nn @ rot
+    return counts, None, normals_out, depth
 
 
 
