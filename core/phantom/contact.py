@@ -46,8 +46,8 @@ def sampled_indices(n_frames: int, n_sampled: int = 8) -> np.ndarray:
 class ElasticDistortion:
     """A smooth random in-plane displacement of the flattened impression, growing toward the edge.
 
-    ``D(p) = amplitude_mm * min(|p - c| / radius_mm, 1.5)^2 * sum_m a_m sin(k_m . (p - c) + phi_m)``
-    per component, with a few low-frequency modes (wavelengths 8-25 mm), plus ``drift`` that
+    ``D(p) = amplitude_mm * min(|p - c| / radius_mm, 1.3)^2 * sum_m a_m sin(k_m . (p - c) + phi_m)``
+    per component, with a few low-frequency modes (wavelengths 10-30 mm), plus ``drift`` that
     shifts the phases over a sequence.
 
     Attributes
@@ -70,9 +70,9 @@ class ElasticDistortion:
     @classmethod
     def random(cls, rng: np.random.Generator, *, amplitude_mm: float | None = None,
                radius_mm: float = 7.0, n_modes: int = 3) -> "ElasticDistortion":
-        """Draw a field; amplitude default random in [0.12, 0.3] mm."""
-        amp = float(rng.uniform(0.12, 0.3)) if amplitude_mm is None else float(amplitude_mm)
-        lam = rng.uniform(8.0, 25.0, (2, n_modes))
+        """Draw a field; amplitude default random in [0.06, 0.16] mm (strains up to about 10 %)."""
+        amp = float(rng.uniform(0.06, 0.16)) if amplitude_mm is None else float(amplitude_mm)
+        lam = rng.uniform(10.0, 30.0, (2, n_modes))
         ang = rng.uniform(0.0, 2 * np.pi, (2, n_modes))
         kv = np.stack([np.cos(ang), np.sin(ang)], axis=-1) * (2 * np.pi / lam)[..., None]
         wts = rng.normal(size=(2, n_modes))
@@ -84,7 +84,7 @@ class ElasticDistortion:
                  t: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Displacement (dx, dy) in mm at platen points (x, y) mm; ``t`` in [0, 1] along a sequence."""
         px, py = x - centre[0], y - centre[1]
-        rho = np.minimum(np.hypot(px, py) / self.radius_mm, 1.5)
+        rho = np.minimum(np.hypot(px, py) / self.radius_mm, 1.3)
         env = self.amplitude_mm * rho * rho
         out = []
         for c in range(2):
