@@ -383,6 +383,21 @@ def test_rolling_sequence_rolls_across_the_platen(finger):
         c.impression(len(c.frames))
 
 
+def test_elastic_distortion_is_small_smooth_and_zero_at_the_first_contact():
+    from core.phantom.contact import ElasticDistortion
+    x, y = np.meshgrid(np.linspace(-8, 8, 41), np.linspace(-12, 6, 46))
+    for seed in range(20):
+        d = ElasticDistortion.random(np.random.default_rng(seed))
+        dx, dy = d(x, y, (0.0, 0.0))
+        assert np.hypot(dx, dy).max() < 0.8
+        cx, cy = d(np.array([0.0]), np.array([0.0]), (0.0, 0.0), t=0.5)
+        assert abs(cx[0]) < 1e-12 and abs(cy[0]) < 1e-12
+        near = np.hypot(x, y) < 3.0
+        assert np.hypot(dx, dy)[near].max() < 0.1                   # larger toward the boundary
+        gx = np.gradient(dx, 0.4, axis=1)
+        assert np.abs(gx).max() < 0.35                                # no folds
+
+
 def test_sampled_indices_are_uniform():
     assert list(sampled_indices(80)) == [0, 11, 23, 34, 45, 56, 68, 79]
     assert list(sampled_indices(24)) == list(np.rint(np.linspace(0, 23, 8)).astype(int))
