@@ -1,22 +1,6 @@
 """Nonparametric unwrapping by local arc-length integration (paper: "Nonparametric Unwrapping", Alg. 2).
 
-From the visualisation's depth map z(x, y): gradients, unfolding centre, u and v by cumulative arc
-length along rows and columns (eqs. u_int, v_int), and the remap (eq. map_unwrap) of the image,
-mask, position and normal maps, so every unwrapped pixel still knows its 3D point.
-
-Choices the paper leaves open (documented here and in docs/pipeline/unwrap.md):
-
-- z is smoothed (Gaussian, ``smooth_mm``, inside the mask only) before differentiation so that the
-  arc length follows the finger's shape and not its ridges (ridge relief would add ~2 % of
-  spurious length);
-- the unfolding centre is the minimum of the gradient magnitude smoothed at ``centre_smooth_mm``
-  inside the mask eroded by ``centre_margin_mm``;
-- u is measured along image rows (x to the right) and v along image columns (downward, the
-  image's row direction), both in millimetres and expressed in pixels of the *same* pitch, so the
-  unwrapped image keeps the visualisation's ppi;
-- the inverse map is built in two batched 1D inversions (u is strictly increasing along each row,
-  v along each output column), not by an iterative solve; pixels whose source neighbourhood
-  leaves the mask are left out (no smearing across the border or into the background).
+Gradients of z(x, y), unfolding centre, u and v by arc length (eqs. u_int, v_int), inverse remap.
 """
 from __future__ import annotations
 
@@ -28,6 +12,18 @@ import numpy as np
 from core.errors import PipelineError
 from core.image import FingerImage, ImageModality
 from core.visualize import Visualisation
+
+# Choices the paper leaves open (also in docs/pipeline/unwrap.md):
+# - z is smoothed (Gaussian, smooth_mm, inside the mask only) before differentiation so that the
+#   arc length follows the finger's shape and not its ridges (ridge relief would add ~2 % of
+#   spurious length); less smoothing across a nearby mask border keeps the flanks' slope;
+# - the unfolding centre is the minimum of the gradient magnitude smoothed at centre_smooth_mm
+#   inside the mask eroded by centre_margin_mm;
+# - u is measured along image rows (x to the right) and v along image columns (downward), both in
+#   millimetres and expressed in pixels of the same pitch, so the unwrapped image keeps the ppi;
+# - the inverse map is built by two batched 1D inversions (u is strictly increasing along each
+#   row, v along each output column), not by an iterative solve; a pixel whose source
+#   neighbourhood leaves the mask is left out (no smearing across the border or into holes).
 
 DEFAULT_SMOOTH_MM = 0.2
 DEFAULT_CENTRE_SMOOTH_MM = 1.0
@@ -69,54 +65,6 @@ class Unwrapping:
         v = _bilinear(np.nan_to_num(self.v_mm), np.asarray(col, float), np.asarray(row, float))
         return np.stack([u / self.pitch_mm + self.centre[0] + self.offset_px[0],
                          v / self.pitch_mm + self.centre[1] + self.offset_px[1]], axis=1)
-
-
-def smoothed_depth_map(z_map: np.ndarray, mask: np.ndarray, pitch_mm: float,
-                       smooth_mm: float = DEFAULT_SMOOTH_MM) -> np.ndarray:
-    """z smoothed inside the mask (normalised convolution) and extended outside by the nearest
-    mask value, so gradients are defined everywhere.
-
-    Parameters
-    ----------
-    z_map : (H, W) float, mm (NaN outside the mask).
-    mask : (H, W) bool.
-    pitch_mm : pixel size, mm.
-    smooth_mm : Gaussian sigma, mm (0 = none).
-
-    Returns
-    -------
-    (H, W) float64, mm.
-    """
-    from scipy.ndimage import distance_transform_edt
-
-    m = mask & np.isfinite(z_map)
-    z = np.where(m, z_map, 0.0).astype(np.float64)
-    if smooth_mm > 0:
-        sigma = smooth_mm / pitch_mm
-        wgt = cv2.GaussianBlur(m.astype(np.float64), (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-        zs = cv2.GaussianBlur(z, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
-        z = np.where(m, zs / np.maximum(wgt, 1e-12), 0.0)
-    _, (iy, ix) = distance_transform_edt(~m, return_indices=True)
-    return z[iy, ix]
-
-
-def depth_gradients(z: np.ndarray, pitch_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (grad): ``(g_x, g_y) = (dz/dx, dz/dy)``, dimensionless, by central differences.
-
-    ``g_x`` is along image columns (x to the right); ``g_y`` along image rows taken downward
-    (the sign is irrelevant to the arc length).
-
-    Parameters
-    ----------
-    z : (H, W) float64, mm.
-    pitch_mm : pixel size, mm.
-
-    Returns
-    -------
-    g_x, g_y : (H, W) float64.
-    """
-    gy, gx = np.gradient(z, pitch_mm)
-    return gx, gy
 
 
 def _smooth_in_mask(z_map: np.ndarray, mask: np.ndarray, sx_px: float, sy_px: float) -> np.ndarray:
@@ -228,7 +176,8 @@ def unfolding_centre(gx: np.ndarray, gy: np.ndarray, mask: np.ndarray, pitch_mm:
         sigma = smooth_mm / pitch_mm / f
         wgt = cv2.GaussianBlur(mm, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
         small = cv2.GaussianBlur(ms, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT) / np.maximum(wgt, 1e-12)
-        mag = cv2.resize(small, (ws * f, hs * f), interpolation=cv2.INTER_LINEAR)[:mask.shape[0], :mask.shape[1]]
+        mag = cv2.resize(small, (ws * f, hs * f), interpolation=cv2.INTER_LINEAR)
+        mag = mag[:mask.shape[0], :mask.shape[1]]
     inner = mask
     r = int(round(margin_mm / pitch_mm))
     if r > 0:

@@ -1,27 +1,6 @@
 """3D fingerprint visualisation by local surface depth (paper: "3D Fingerprint Visualization", Alg. 1).
 
-Per-point signed local depth from a radius neighbourhood (PCA normal, offset from the centroid),
-then visibility filter, orthographic rasterisation at ``ppi``, hole filling and equalisation.
-
-Conventions
------------
-View: the viewer sits at +z and looks along -z (the sensors of :mod:`core.pose`). Pixel
-``(col, row)`` has its centre at ``x = x0 + col * pitch``, ``y = y0 - row * pitch`` (image rows go
-down while y goes up, so the fingertip, +y, is at the top of the image); ``pitch = 25.4 / ppi`` mm.
-
-Sign of the depth (a deliberate departure from Alg. 1, lines 6-8): Algorithm 1 flips ``n`` so
-that ``d = (p - c)^T n >= 0``, which makes every depth non-negative (``|d|``): ridges and valleys
-would both be bright. We orient every normal *consistently outward*, toward the viewer (or along
-the cloud's own normals when it has them), so ``d > 0`` on ridges (the surface bulges outward) and
-``d < 0`` in valleys. After eq. (dn) ridges are bright and valleys dark.
-
-Speed (the "grid" method): the neighbourhood sums (count, sum of x, y, z and of their six
-products) are computed with a disc filter on a fine grid instead of a radius query per point.
-The disc in a plane is the 3D ball only where the plane is tangent to the surface, so points are
-grouped by the direction of their coarse normal (bins of ``bin_deg``); each group is processed in
-a frame rotated so that its normal is +z, where the disc matches the ball within ~1 %. The
-"exact" method (KD-tree radius query, vectorised over chunks) is the definition itself; tests and
-the benchmark check that both agree.
+Signed depth per point from a radius neighbourhood, visibility, orthographic raster, hole filling.
 """
 from __future__ import annotations
 
@@ -35,6 +14,25 @@ from scipy.spatial import cKDTree
 from core.errors import PointCloudError
 from core.image import DEFAULT_PPI, MM_PER_INCH, FingerImage, ImageModality
 from core.pointcloud import PointCloud
+
+# Design notes (see docs/pipeline/unwrap.md).
+#
+# View: the viewer sits at +z and looks along -z (the sensors of core.pose). Pixel (col, row) has
+# its centre at x = x0 + col * pitch, y = y0 - row * pitch (image rows go down while y goes up, so
+# the fingertip, +y, is at the top of the image); pitch = 25.4 / ppi mm.
+#
+# Sign of the depth (a deliberate departure from Alg. 1, lines 6-8): Algorithm 1 flips n so that
+# d = (p - c)^T n >= 0, which makes every depth non-negative (|d|): ridges and valleys would both
+# be bright. We orient every normal consistently outward, toward the viewer (or along the cloud's
+# own normals when it has them), so d > 0 on ridges (the skin bulges outward) and d < 0 in valleys;
+# after eq. (dn) ridges are bright and valleys dark.
+#
+# Speed (the "grid" method): the neighbourhood sums (count, sums of x, y, z and of their six
+# products) come from a disc filter on a fine grid instead of a radius query per point. A disc in
+# a plane is the 3D ball only where the plane is tangent to the surface, so points are grouped by
+# the direction of their coarse normal (bins of bin_deg) and each group is processed in a frame
+# rotated so that its direction is +z. The "exact" method (KD-tree radius query, vectorised over
+# chunks) is the definition itself; tests and the benchmark check that both agree.
 
 #: Default neighbourhood radius (mm), the paper's r.
 DEFAULT_RADIUS_MM = 0.15
@@ -164,7 +162,7 @@ def local_depth(cloud, radius_mm: float = DEFAULT_RADIUS_MM, *, method: str = "a
     if method == "grid" and coarse is None:
         raise PointCloudError("the cloud is not a height field seen from +z and has no normals: "
                               "use method='exact' or give the cloud normals")
-    orient = coarse if coarse is not None else np.broadcast_to(_VIEW, points.shape)
+    orient = coarse.normals if coarse is not None else np.broadcast_to(_VIEW, points.shape)
     if method == "grid":
         count, m, normals, depth = _grid_pca(points, coarse, radius_mm, cell_mm or radius_mm / 3.0,
                                              bin_deg)
@@ -288,22 +286,17 @@ def _exact_sums(points: np.ndarray, radius_mm: float, chunk: int = 20000) -> np.
 
 # ---- grid method ---------------------------------------------------------------------------
 
-class _CellNormals(np.ndarray):
-    """Per-point coarse normals (N, 3) that also remember their cells: ``cell_normals`` (C, 3) and
-    ``cell_of`` (N,), so per-direction grouping can be done per cell instead of per point."""
+@dataclass(frozen=True)
+class _Coarse:
+    """Smooth outward normals per point (N, 3); when they come from the coarse height map, also
+    the per-cell normals (C, 3) and each point's cell (N,), so grouping can be done per cell."""
 
-    def __new__(cls, per_point, cell_normals, cell_of):
-        obj = np.asarray(per_point).view(cls)
-        obj.cell_normals = cell_normals
-        obj.cell_of = cell_of
-        return obj
-
-    def __array_finalize__(self, obj):
-        self.cell_normals = getattr(obj, "cell_normals", None)
-        self.cell_of = getattr(obj, "cell_of", None)
+    normals: np.ndarray
+    cell_normals: np.ndarray | None = None
+    cell_of: np.ndarray | None = None
 
 
-def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
+def _coarse_normals(points, given_normals, radius_mm) -> _Coarse | None:
     """Smooth outward normals per point for grouping and orientation, or None if unavailable.
 
     From the cloud's normals when it has them (made unit); otherwise from the gradient of a
@@ -315,7 +308,7 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
         nrm = np.asarray(given_normals, float)
         length = np.linalg.norm(nrm, axis=1, keepdims=True)
         if np.all(np.isfinite(nrm)) and np.all(length > 1e-9):
-            return nrm / length
+            return _Coarse(nrm / length)
     pitch = 2.0 * radius_mm
     px, py = points[:, 0], points[:, 1]
     ix = ((px - px.min()) * (1.0 / pitch)).astype(np.int64)
@@ -337,7 +330,7 @@ def _coarse_normals(points, given_normals, radius_mm) -> np.ndarray | None:
     gy, gx = np.gradient(zgrid, pitch)
     cell_n = np.stack([-gx.ravel(), -gy.ravel(), np.ones(w * h)], axis=1)
     cell_n /= np.linalg.norm(cell_n, axis=1, keepdims=True)
-    return _CellNormals(cell_n[flat], cell_n, flat)   # each point: its coarse cell's (pitch 2 r)
+    return _Coarse(cell_n[flat], cell_n, flat)   # each point takes its coarse cell's normal
 
 
 def _fill_nearest(values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -430,12 +423,11 @@ def _grid_pca(points, coarse, radius_mm, cell_mm, bin_deg):
     (toward the group's direction) and the depth ``(p - c)^T n`` (N,).
     """
     n = len(points)
-    if getattr(coarse, "cell_of", None) is not None and coarse.cell_normals is not None \
-            and len(coarse.cell_of) == n:
+    if coarse.cell_of is not None:
         cell_ids, centres = _direction_bins(coarse.cell_normals, bin_deg)
         ids = cell_ids[coarse.cell_of]
     else:
-        ids, centres = _direction_bins(np.asarray(coarse), bin_deg)
+        ids, centres = _direction_bins(coarse.normals, bin_deg)
     order = np.argsort(ids.astype(np.int16) if ids.max() < 32000 else ids, kind="stable")
     sorted_ids = ids[order]
     present = np.flatnonzero(np.bincount(sorted_ids))
@@ -686,12 +678,12 @@ def finger_mask(observed: np.ndarray, close_px: int = 6) -> np.ndarray:
 
 
 def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """Fill ``region & ~known`` by linear interpolation (the paper's "interpolation").
+    """Fill ``region & ~known`` by interpolation (the paper's hole filling).
 
     Narrow gaps (pixels with at least 3 known 8-neighbours around them, two passes) take the
-    mean of those neighbours, as do leftover specks of up to 6 pixels; larger holes are filled piecewise linearly over a Delaunay triangulation
-    of the known pixels around them (exact for linear fields); what neither reaches takes the
-    nearest known value.
+    mean of those neighbours, as do leftover specks of up to 6 pixels; each larger hole takes a
+    quadratic least-squares surface through the known pixels around it (exact for linear and
+    quadratic fields); what none of these reaches takes the nearest known value.
 
     Parameters
     ----------

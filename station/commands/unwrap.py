@@ -18,9 +18,9 @@ from core.npzfile import npz_bytes
 from station.errors import UsageError
 
 #: Sidecar format: arrays ``mask`` (H, W) bool, ``position_map`` (H, W, 3) float32 mm (NaN
-#: outside the mask; in the scan's frame), ``normal_map`` (H, W, 3) float32, ``ppi`` (1,) float64,
-#: ``modality`` (1,) str, ``sidecar_version`` (1,) int64; unwrapped images add ``source_col``/``source_row`` (float32 pixels of the
-#: visualisation) and ``centre`` (2,) int64.
+#: outside the mask; in the scan's frame), ``normal_map`` (H, W, 3) float32, ``ppi`` (1,)
+#: float64, ``modality`` (1,) str, ``sidecar_version`` (1,) int64; unwrapped images add
+#: ``source_col``/``source_row`` (float32 pixels of the visualisation) and ``centre`` (2,) int64.
 SIDECAR_VERSION = 1
 
 
