@@ -56,16 +56,21 @@ def literal_local_depth(points: np.ndarray, radius_mm: float, index: np.ndarray,
 
 def run(seed: int = 1, kind: str = "index", spacing_mm: float = 0.027, side: str = "scan-left",
         radius_mm: float = 0.15, ppi: float = 500.0, reference_points: int = 20000,
-        repeats: int = 3) -> dict:
+        repeats: int = 3, threads: int = 1) -> dict:
     """Measure one phantom scan; see the module docstring. Times are CPU seconds
     (``time.process_time``: the machine is shared, wall time would measure the neighbours) and
-    wall seconds; the best of ``repeats`` runs is kept for the project's implementation."""
+    wall seconds; the best of ``repeats`` runs is kept for the project's implementation. OpenCV
+    runs on ``threads`` threads (1 by default: single-threaded, like the reference)."""
+    import cv2
+
     from core.unwrap import unwrap
     from core.visualize import local_depth, visualize
     from station.evaluation.unwrap import phantom_scans
 
     _, _, scans = phantom_scans(seed, kind, spacing_mm, sides=(side,))
     scan = scans[0]
+    previous_threads = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
     pts = scan.cloud.points
     n = len(pts)
     ours = []
@@ -78,6 +83,7 @@ def run(seed: int = 1, kind: str = "index", spacing_mm: float = 0.027, side: str
         unwrap(vis)
         c3, w3 = time.process_time(), time.perf_counter()
         ours.append((c1 - c0, c2 - c1, c3 - c2, w3 - w0))
+    cv2.setNumThreads(previous_threads)
     best = min(ours, key=lambda t: sum(t[:3]))
     ours_cpu = sum(best[:3])
     m = min(reference_points, n)
@@ -102,6 +108,7 @@ def run(seed: int = 1, kind: str = "index", spacing_mm: float = 0.027, side: str
         "speed_ratio": ref_cpu_full / ours_cpu,
         "depth_corr_reference": float(np.corrcoef(ref, ld.depth[index])[0, 1]),
         "depth_method": ld.method,
+        "opencv_threads": threads,
     }
 
 
@@ -153,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference-points", type=int, default=20000,
                    help="points computed by the literal reference (time extrapolated to all)")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1, help="OpenCV threads for our implementation (1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--figures", metavar="DIR", help="write the documentation figures to DIR and stop")
     args = p.parse_args(argv)
@@ -160,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(write_figures(args.figures, args.seed, args.kind), indent=1))
         return 0
     res = run(args.seed, args.kind, args.spacing, args.scan, args.radius, args.ppi,
-              args.reference_points, args.repeats)
+              args.reference_points, args.repeats, args.threads)
     if args.json:
         print(json.dumps(res))
     else:
