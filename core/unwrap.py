@@ -339,8 +339,8 @@ def unwrap(vis: Visualisation, *, smooth_mm: float = DEFAULT_SMOOTH_MM,
     out_mask = mfrac >= 0.999
     pixels = np.where(out_mask, pixels, 0).astype(np.uint8)
     pos[~out_mask] = np.nan
-    nlen = np.linalg.norm(nrm, axis=2, keepdims=True)
-    nrm = nrm / np.maximum(nlen, 1e-12)
+    nlen = np.sqrt(nrm[:, :, 0] ** 2 + nrm[:, :, 1] ** 2 + nrm[:, :, 2] ** 2)
+    nrm = nrm / np.maximum(nlen, 1e-12)[:, :, None]
     nrm[~out_mask] = np.nan
     out = FingerImage(pixels, ppi=img.ppi, modality=ImageModality.UNWRAPPED_3D, mask=out_mask,
                       position_map=pos, normal_map=nrm)
