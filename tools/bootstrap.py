@@ -54,13 +54,16 @@ def ensure_venv() -> None:
     if not venv_python().exists():
         say(f"creating {VENV}")
         subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()
+                            + (ROOT / "constraints.txt").read_bytes()).hexdigest()
     if STAMP.exists() and STAMP.read_text().strip() == digest:
         return
     say("installing fpstation and its dependencies into .venv (first run takes a few minutes)")
     py = str(venv_python())
     subprocess.run([py, "-m", "pip", "install", "-q", "--upgrade", "pip"], check=True)
-    subprocess.run([py, "-m", "pip", "install", "-q", "-e", f"{ROOT}[test]"], check=True)
+    # constraints.txt pins the tested versions: phantom fixtures are byte-identical only with them
+    subprocess.run([py, "-m", "pip", "install", "-q", "-c", str(ROOT / "constraints.txt"),
+                    "-e", f"{ROOT}[test]"], check=True)
     STAMP.write_text(digest + "\n")
 
 

@@ -23,6 +23,10 @@ __all__ = ["ContactImpression", "ContactSequence", "ElasticDistortion", "depth_f
 CONTACT_PPI = 500.0
 #: Pressing depth at pressure 1.0, mm (an index finger then makes about 150-250 mm^2 of contact).
 DEPTH_AT_UNIT_PRESSURE_MM = 1.7
+#: Extra relative pressure at the ends of a roll: operators press harder as the finger rolls onto
+#: its more curved sides (curvature radius ~0.64 of the half-width there, ~1.25 on the pad), which
+#: keeps the rolled print's width even; the pressure grows as (roll / amplitude)^2.
+ROLL_SIDE_GAIN = 0.4
 _BAND_MM = 1.2           # samples this far beyond the pressing depth are kept for the maps
 _EPS_MM = 0.02           # finite-difference step in skin coordinates, mm
 
@@ -450,7 +454,8 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
     ``(u_c, w_c)``) is placed at ``x0 + u_c (cos yaw, sin yaw)`` on the platen, so the contact
     region travels across the platen as a rolled finger's does (to -x for increasing roll) and a
     skin point lands at about the same place in every frame. Pitch and yaw drift by up to
-    +-1 deg, pressure by +-8 % over the sequence; the elastic distortion's phases drift too.
+    +-1 deg, pressure by +-8 % over the sequence; the elastic distortion's phases drift too. The
+    pressure rises toward the ends of the roll by ``1 + ROLL_SIDE_GAIN (roll / A)^2``.
 
     Parameters
     ----------
@@ -497,7 +502,9 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
         uc, wc = model.first_contact(rot)
         ca, sa = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
         place = (x_jit - off[0] + uc * ca, y_jit - off[1] + uc * sa)
-        depth = depth_from_pressure(pressure * (1.0 + 0.08 * drift[2] * np.sin(np.pi * t)))
+        side = (roll / amp) ** 2 if amp > 0 else 0.0
+        depth = depth_from_pressure(pressure * (1.0 + ROLL_SIDE_GAIN * side)
+                                    * (1.0 + 0.08 * drift[2] * np.sin(np.pi * t)))
         imp = model.render(rot, place, depth, dist, float(t), noise_rng, keep_uw=i in keep, style=style,
                            first_uw=(uc, wc))
         fcu.append(imp.first_contact_uw)

@@ -57,6 +57,21 @@ def dequantise(values: np.ndarray, step: float) -> np.ndarray:
     return np.where(v == MISSING_INT16, np.nan, v.astype(np.float64) * step)
 
 
+def load_contact_map(npz, frame_index: int) -> np.ndarray:
+    """The (H, W, 2) per-pixel skin coordinates (u, w) in mm of a sampled contact frame.
+
+    ``npz`` is the loaded ``truth/contact-maps.npz``; pixels outside the contact region are NaN.
+    """
+    key = f"frame{frame_index:03d}"
+    h, w = (int(v) for v in npz[f"{key}_shape"])
+    r0, c0 = (int(v) for v in npz[f"{key}_origin"])
+    out = np.full((h, w, 2), np.nan)
+    u, w_ = npz[f"{key}_u"], npz[f"{key}_w"]
+    out[r0:r0 + u.shape[0], c0:c0 + u.shape[1], 0] = dequantise(u, UW_STEP_MM)
+    out[r0:r0 + u.shape[0], c0:c0 + u.shape[1], 1] = dequantise(w_, UW_STEP_MM)
+    return out
+
+
 def _r(values, digits: int = 6):
     """Round floats (scalars or arrays) for compact, stable JSON."""
     return np.round(np.asarray(values, dtype=np.float64), digits).tolist()
@@ -159,8 +174,14 @@ def record_phantom(finger, folder: str | Path, *, profile_name: str = "full",
             "period_mm": pattern.period_mm.astype(np.float16)}))
         maps = {}
         for i in sorted(sampled):
-            maps[f"frame{i:03d}_u"] = quantise(contact.uw_maps[i][..., 0], UW_STEP_MM)
-            maps[f"frame{i:03d}_w"] = quantise(contact.uw_maps[i][..., 1], UW_STEP_MM)
+            uw = contact.uw_maps[i]
+            rows, cols = np.nonzero(np.isfinite(uw[..., 0]))
+            r0, c0 = (int(rows.min()), int(cols.min())) if len(rows) else (0, 0)
+            r1, c1 = (int(rows.max()) + 1, int(cols.max()) + 1) if len(rows) else (0, 0)
+            maps[f"frame{i:03d}_origin"] = np.array([r0, c0], np.int32)
+            maps[f"frame{i:03d}_shape"] = np.array(uw.shape[:2], np.int32)
+            maps[f"frame{i:03d}_u"] = quantise(uw[r0:r1, c0:c1, 0], UW_STEP_MM)
+            maps[f"frame{i:03d}_w"] = quantise(uw[r0:r1, c0:c1, 1], UW_STEP_MM)
         writer.add_truth_file(TRUTH_CONTACT_MAPS, npz_bytes(maps))
         scans = {}
         for scan in finger.scans:

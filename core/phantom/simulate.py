@@ -48,8 +48,13 @@ class SimulationProfile:
     contact_coarse_mm: float = 0.15
 
 
+#: Minutia density passed to the pattern generator by default: calibrated (with
+#: ``fpstation eval phantom --n 5``) so that a normal-pressure contact frame holds 30-80 true
+#: minutiae for every finger kind, thumbs included (the pattern's own 1.0 gives up to ~82 there).
+DEFAULT_MINUTIA_DENSITY = 0.85
+
 FULL = SimulationProfile("full", scan_spacing_mm=0.033, photo_size=(1200, 1600), contact_frames=80)
-SMALL = SimulationProfile("small", scan_spacing_mm=0.1, photo_size=(480, 640), contact_frames=24,
+SMALL = SimulationProfile("small", scan_spacing_mm=0.1, photo_size=(480, 640), contact_frames=10,
                           contact_coarse_mm=0.15)
 
 
@@ -145,7 +150,7 @@ def part_generators(seed: int) -> dict[str, np.random.Generator]:
 
 
 def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief: bool = False,
-                    minutia_density: float = 1.0) -> tuple[FingerSurface, dict]:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> tuple[FingerSurface, dict]:
     """The true surface of ``simulate_finger(seed, kind, ...)`` without simulating any sensor.
 
     Returns
@@ -167,7 +172,7 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
-                    minutia_density: float = 1.0) -> PhantomFinger:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -175,10 +180,11 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     seed : non-negative int; the same seed (and arguments) gives identical arrays and bytes.
     kind : finger kind.
     profile : :data:`FULL` (scans 0.033 mm, photos 1200 x 1600, 80 frames) or :data:`SMALL`
-        (0.1 mm, 480 x 640, 24 frames) or a custom SimulationProfile.
+        (0.1 mm, 480 x 640, 10 frames) or a custom SimulationProfile.
     pressure : relative contact pressure (1.0 normal).
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
-    minutia_density : passed to the pattern generator (1.0 = natural).
+    minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
+        1.0 is the pattern's natural density).
 
     Returns
     -------
