@@ -49,29 +49,21 @@ def phantom_scans(seed: int, kind, spacing_mm: float | None = None,
                   sides: tuple = ("scan-left", "scan-right")):
     """The phantom's surface, true minutiae and scans, without its photos and contact frames.
 
-    Uses the same per-part random streams as :func:`core.phantom.simulate.simulate_finger`
-    (``SeedSequence(seed).spawn``), so the scans are those of ``simulate_finger(seed, kind)`` at the
-    same spacing (tests check it); photos and rolls, which this stage does not use, are skipped.
+    Uses :func:`core.phantom.simulate.phantom_surface` and the same per-part random streams as
+    :func:`core.phantom.simulate.simulate_finger`, so the scans are those of
+    ``simulate_finger(seed, kind)`` at the same spacing (tests check it); photos and rolls, which
+    this stage does not use, are skipped.
 
     Returns
     -------
     (FingerSurface, SurfaceMinutiae, list of SimulatedScan)
     """
     from core.phantom import simulate as sim
-    from core.phantom.pattern import generate_ridge_pattern
     from core.phantom.scan import simulate_scan
-    from core.phantom.shape import sample_shape
-    from core.phantom.surface import FingerSurface, print_domain
 
     kind = FingerKind(kind)
     spacing = sim.FULL.scan_spacing_mm if spacing_mm is None else float(spacing_mm)
-    rngs = dict(zip(sim.PART_NAMES, (np.random.default_rng(s) for s in
-                                     np.random.SeedSequence(int(seed)).spawn(len(sim.PART_NAMES)))))
-    shape = sample_shape(kind, rngs["shape"])
-    u_range, w_range = print_domain(shape)
-    pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range)
-    relief = float(rngs["relief"].uniform(0.03, 0.08))
-    surface = FingerSurface(shape, pattern, relief)
+    surface, rngs = sim.phantom_surface(int(seed), kind)
     scans = [simulate_scan(surface, rngs[name], name=name, spacing_mm=spacing) for name in sides]
     return surface, surface.minutiae_3d(), scans
 
