@@ -234,6 +234,28 @@ def test_enhance_foreground_equals_the_full_filter_inside_the_box():
     mask[60:100, 50:110] = True
     part = enhance_foreground(img, theta, mask, 9.0, 16, 3.2, 6.3)
     full = gabor_enhance(img, theta, 9.0, 16, 3.2, 6.3)
-    assert np.allclose(part[60:100, 50:110], full[60:100, 50:110], atol=1e-4)
+    assert np.allclose(part[60:100, 50:110], full[60:100, 50:110], atol=2e-3)
     assert np.all(part[:5] == 0)
     assert not enhance_foreground(img, theta, np.zeros(img.shape, bool), 9.0).any()
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.7, 1.9])
+def test_fourier_gabor_equals_the_spatial_kernel(angle):
+    import cv2
+
+    from core.minutiae.enhance import gabor_spectrum
+
+    rng = np.random.default_rng(5)
+    img = rng.normal(size=(96, 110)).astype(np.float32)
+    k = gabor_kernel(angle, 9.0, 3.2, 6.3)
+    spatial = cv2.filter2D(img, cv2.CV_32F, k, borderType=cv2.BORDER_WRAP)
+    g = gabor_spectrum(img.shape, angle, 9.0, 3.2, 6.3)
+    fourier = np.fft.irfft2(np.fft.rfft2(img) * g, s=img.shape)
+    inner = (slice(20, -20), slice(20, -20))
+    assert np.corrcoef(spatial[inner].ravel(), fourier[inner].ravel())[0, 1] > 0.995
+    # tuned: a clean unit ridge pattern comes out with unit amplitude
+    clean = ridges((128, 128), 9.0, angle)
+    resp = np.fft.irfft2(np.fft.rfft2(clean) * gabor_spectrum(clean.shape, angle, 9.0, 3.2, 6.3),
+                         s=clean.shape)
+    assert np.abs(resp[30:-30, 30:-30]).max() == pytest.approx(1.0, abs=0.1)
+    assert abs(gabor_spectrum((64, 64), angle, 9.0, 3.2, 6.3)[0, 0]) < 1e-6

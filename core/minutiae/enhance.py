@@ -1,7 +1,7 @@
 """Contextual Gabor enhancement: one even Gabor filter per orientation bin, chosen per pixel.
 
-Vectorised: the image is filtered once per bin (cv2.filter2D) and every pixel takes the response
-of its orientation, linearly interpolated between the two nearest bins.
+Vectorised: the image is filtered once per bin (in the Fourier domain) and every pixel takes the
+response of its orientation, linearly interpolated between the two nearest bins.
 """
 from __future__ import annotations
 
@@ -36,9 +36,48 @@ def gabor_kernel(ridge_angle: float, period: float, sigma_across: float,
     return g.astype(np.float32)
 
 
+def gabor_spectrum(shape: tuple[int, int], ridge_angle: float, period: float,
+                   sigma_across: float, sigma_along: float) -> np.ndarray:
+    """Fourier transform of the even Gabor filter of :func:`gabor_kernel`, on a real-DFT grid.
+
+    The analytic transform of a Gaussian envelope times a cosine is two Gaussians at
+    +-1/period across the ridges; subtracting the envelope's share of the DC response (zero
+    mean, as in :func:`gabor_kernel`) gives, with E = exp(-2 pi^2 (s_u^2 k_u^2 + s_v^2 k_v^2)),
+    ``G = E exp(-2 pi^2 s_u^2 f^2) (cosh(4 pi^2 s_u^2 f k_u) - 1)``, scaled to 1 at k_u = f.
+
+    Parameters
+    ----------
+    shape : (H, W) of the (padded) image; other parameters as :func:`gabor_kernel`.
+
+    Returns
+    -------
+    (H, W // 2 + 1) float32, the half spectrum numpy.fft.rfft2 works with (real: the kernel
+    is even).
+    """
+    h, w = shape
+    fy = np.fft.fftfreq(h).astype(np.float32)[:, None]
+    fx = np.fft.rfftfreq(w).astype(np.float32)[None, :]
+    normal = ridge_angle + np.pi / 2
+    c, s = np.float32(np.cos(normal)), np.float32(np.sin(normal))
+    ku = fx * c + fy * s                              # frequency across the ridges
+    kv = -fx * s + fy * c                             # along the ridges
+    a = 2 * np.pi ** 2 * sigma_across ** 2
+    b = 2 * np.pi ** 2 * sigma_along ** 2
+    f0 = 1.0 / period
+    g = np.exp(np.float32(-a) * ku * ku - np.float32(b) * kv * kv)
+    g *= np.cosh(np.float32(2 * a * f0) * ku) - np.float32(1)
+    peak = np.exp(-a * f0 * f0) * (np.cosh(2 * a * f0 * f0) - 1)   # value at k_u = f, k_v = 0
+    g *= np.float32(1.0 / peak)
+    return g
+
+
 def gabor_enhance(img: np.ndarray, theta: np.ndarray, period: float, n_bins: int = 16,
                   sigma_across: float | None = None, sigma_along: float | None = None) -> np.ndarray:
-    """Gabor-enhanced image: ridges > 0, valleys < 0.
+    """Gabor-enhanced image: ridges > 0, valleys < 0, about 1 on a clean unit-amplitude ridge.
+
+    The image is reflected by three envelope widths and transformed once; each orientation bin
+    costs one product with :func:`gabor_spectrum` and one inverse transform, and only the
+    pixels whose orientation falls next to that bin read its response.
 
     Parameters
     ----------
@@ -54,21 +93,31 @@ def gabor_enhance(img: np.ndarray, theta: np.ndarray, period: float, n_bins: int
     """
     s_across = sigma_across if sigma_across is not None else 0.45 * period
     s_along = sigma_along if sigma_along is not None else 0.9 * period
+    h, w = img.shape
+    m = int(np.ceil(3 * max(s_across, s_along)))
+    ph, pw = cv2.getOptimalDFTSize(h + 2 * m), cv2.getOptimalDFTSize(w + 2 * m)
+    padded = cv2.copyMakeBorder(img.astype(np.float32), m, ph - h - m, m, pw - w - m,
+                                cv2.BORDER_REFLECT)
+    spectrum = np.fft.rfft2(padded)
     step = np.pi / n_bins
-    pos = np.mod(theta, np.pi) / step                  # fractional bin index
+    pos = (np.mod(theta, np.pi) / step).ravel()        # fractional bin index per pixel
     lo = np.floor(pos).astype(np.intp) % n_bins
     frac = (pos - np.floor(pos)).astype(np.float32)
-    hi = (lo + 1) % n_bins
-    out = np.zeros(img.shape, np.float32)
+    order = np.argsort(lo, kind="stable")               # pixels grouped by their lower bin
+    bounds = np.searchsorted(lo[order], np.arange(n_bins + 1))
+    ys, xs = np.divmod(np.arange(h * w), w)
+    at = (ys + m) * pw + (xs + m)                       # flat index of each pixel in `padded`
+    out = np.zeros(h * w, np.float32)
     for b in range(n_bins):                            # loop over bins, not pixels
-        sel_lo = lo == b
-        sel_hi = hi == b
-        if not (sel_lo.any() or sel_hi.any()):
+        lower = order[bounds[b]:bounds[b + 1]]                        # lo == b: weight 1 - frac
+        upper = order[bounds[(b - 1) % n_bins]:bounds[(b - 1) % n_bins + 1]]   # hi == b: frac
+        if lower.size == 0 and upper.size == 0:
             continue
-        resp = cv2.filter2D(img, cv2.CV_32F, gabor_kernel(b * step, period, s_across, s_along),
-                            borderType=cv2.BORDER_REFLECT)
-        out += np.where(sel_lo, (1 - frac) * resp, 0) + np.where(sel_hi, frac * resp, 0)
-    return out
+        g = gabor_spectrum((ph, pw), b * step, period, s_across, s_along)
+        resp = np.fft.irfft2(spectrum * g, s=(ph, pw)).ravel()
+        out[lower] += (1 - frac[lower]) * resp[at[lower]]
+        out[upper] += frac[upper] * resp[at[upper]]
+    return out.reshape(h, w)
 
 
 def enhance_foreground(img: np.ndarray, theta: np.ndarray, mask: np.ndarray, period: float,

@@ -252,7 +252,7 @@ class FpstationExtractor(MinutiaeExtractor):
         t["orientation"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         period = ridge_period(img, mask, default=p.default_period * s,
-                              block=int(2 ** np.ceil(np.log2(32 * s))), step=int(16 * s),
+                              block=2 * int(round(16 * s)), step=int(round(16 * s)),
                               min_period=p.min_period * s, max_period=p.max_period * s)
         t["frequency"] = time.perf_counter() - t0
         t0 = time.perf_counter()
