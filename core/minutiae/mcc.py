@@ -118,14 +118,14 @@ def hull_distance(points: np.ndarray, query: np.ndarray) -> np.ndarray:
     if len(points) < 3:
         return np.min(np.linalg.norm(query[:, None] - points[None], axis=2), axis=1)
     hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-    a = hull
-    b = np.roll(hull, -1, axis=0)
-    ab = b - a                                                     # (E, 2)
-    aq = query[:, None, :] - a[None]                               # (Q, E, 2)
-    t = np.clip(np.einsum("qek,ek->qe", aq, ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
-    closest = a[None] + t[..., None] * ab[None]
-    seg = np.linalg.norm(query[:, None] - closest, axis=2).min(axis=1)
-    cross = ab[None, :, 0] * aq[..., 1] - ab[None, :, 1] * aq[..., 0]
+    ax, ay = hull[:, 0], hull[:, 1]
+    ex, ey = np.roll(ax, -1) - ax, np.roll(ay, -1) - ay                # edges (E,)
+    qx = query[:, 0, None] - ax[None]                                  # (Q, E) from each vertex
+    qy = query[:, 1, None] - ay[None]
+    t = np.clip((qx * ex + qy * ey) / np.maximum(ex * ex + ey * ey, 1e-12), 0, 1)
+    dx, dy = qx - t * ex, qy - t * ey
+    seg = np.sqrt((dx * dx + dy * dy).min(axis=1))
+    cross = ex * qy - ey * qx
     inside = np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
     return np.where(inside, 0.0, seg)
 
@@ -179,12 +179,14 @@ def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> 
     block = max(1, 2_000_000 // (ncell * n))
     for s0 in range(0, n, block):
         sl = slice(s0, min(n, s0 + block))
-        d2 = ((centres[sl, :, None, :] - xy[None, None, :, :]) ** 2).sum(-1)
+        dx = cx[sl, :, None] - xy[None, None, :, 0]
+        dy = cy[sl, :, None] - xy[None, None, :, 1]
+        d2 = dx * dx + dy * dy
         near = d2 <= (3 * p.sigma_s) ** 2
         near &= ~np.eye(n, dtype=bool)[sl, None, :]
         gs = np.where(near, np.exp(-d2 / (2 * p.sigma_s ** 2)) / (p.sigma_s * np.sqrt(2 * np.pi)),
                       0.0)
-        total = np.einsum("mcn,mnk->mck", gs, gd[sl])              # eq. 5-7 before Psi
+        total = gs @ gd[sl]                                        # (B, C, ND) eq. 5-7 before Psi
         values[sl] = psi(total, p.mu_psi, p.tau_psi) * cell_ok[sl, :, None]
     # validity of whole cylinders
     neigh = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
