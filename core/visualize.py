@@ -735,7 +735,7 @@ def fill_holes(values: np.ndarray, known: np.ndarray, region: np.ndarray) -> np.
     ty, tx = np.nonzero(todo)
     filled = np.full((len(ty), out.shape[2]), np.nan)
     # what is left in components of a few pixels (dropout along the flanks): plain mean of the
-    # known neighbours, then larger holes by Delaunay
+    # known neighbours, then larger holes by a least-squares surface each
     n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(todo.astype(np.uint8), connectivity=8)
     small_lab = stats[:, cv2.CC_STAT_AREA] <= 6
     small_lab[0] = False
