@@ -186,3 +186,18 @@ def test_the_minutiae_count_is_capped_best_quality_first():
     capped = FpstationExtractor(replace(CONTACT, max_minutiae=5)).extract(img).minutiae
     assert len(capped) == 5
     assert sorted(m.quality for m in capped) == sorted(m.quality for m in full)[-5:]
+
+
+@needs_data
+def test_holes_in_a_3d_mask_get_no_minutiae_near_them():
+    img = fvc("101_1")
+    h, w = img.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    hole = (yy - 190) ** 2 + (xx - 190) ** 2 < 40 ** 2
+    bright = FingerImage(255 - img.pixels, ppi=500, modality=ImageModality.UNWRAPPED_3D,
+                         mask=~hole)
+    r = get_extractor().extract(bright)
+    assert len(r.minutiae) >= 10
+    assert not r.mask[hole].any()
+    d = np.array([np.hypot(m.x - 190, m.y - 190) for m in r.minutiae])
+    assert d.min() >= 40 + 8 - 1                  # the border rule applies at the hole's rim
