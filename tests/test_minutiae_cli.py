@@ -82,6 +82,9 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
         assert 0 <= fig[key] <= 1
     assert fig["empty_templates"] == 0 and fig["extract_ms_mean"] > 0 and fig["match_ms_mean"] > 0
     assert fig["score"] == "lss-r" and "lsa-r" in fig and "[eval]" in out.err
+    det = fig["det_cross"]
+    assert len(det["fmr"]) == len(det["fnmr"]) and all(0 <= v <= 1 for v in det["fnmr"])
+    assert det["fnmr"] == sorted(det["fnmr"], reverse=True)   # FNMR falls as FMR is allowed up
 
 
 def test_eval_fvc_on_a_folder_without_images(tmp_path, capsys):

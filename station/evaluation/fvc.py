@@ -18,7 +18,9 @@ from core.io.image_io import read_image
 from core.minutiae import get_extractor
 from core.minutiae.match import DEFAULT_MATCH, match, relaxed_score
 from core.minutiae.mcc import build_template, local_similarity
-from core.minutiae.metrics import eer, fmr100
+from core.minutiae.metrics import eer, fmr100, fnmr_at_fmr
+
+DET_FMR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 
 NAME = "fvc"
 HELP = "FVC protocol (EER, FMR100) of the minutiae extractor and MCC matcher on a DB*_B folder"
@@ -135,6 +137,7 @@ def run(args, progress) -> dict:
         "match_with_pairs_ms_mean": float(np.mean(spectral_ms)),
         "minutiae_mean": float(np.mean(counts)), "empty_templates": int(empty),
         "genuine_score_mean": float(np.mean(sg)), "impostor_score_mean": float(np.mean(sc)),
+        "det_cross": {"fmr": list(DET_FMR), "fnmr": [fnmr_at_fmr(sg, sc, f) for f in DET_FMR]},
     }
 
 
