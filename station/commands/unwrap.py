@@ -25,6 +25,7 @@ SIDECAR_VERSION = 1
 
 
 def register(sub) -> None:
+    """Add the ``unwrap`` sub-command to the ``fpstation`` parser."""
     p = sub.add_parser("unwrap", help="visualise and unwrap a 3D scan into a 2D fingerprint image",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scan", metavar="SCAN", help="point cloud (PLY, STL, OBJ, XYZ, MAT), millimetres")
@@ -53,6 +54,7 @@ def view_path(image_path: Path) -> Path:
 
 
 def _write(path: Path, image, rendering, extra: dict) -> None:
+    """Write ``image`` with its resolution and its sidecar (maps back in the cloud's frame)."""
     from core.io.image_io import write_image
 
     write_image(path, image.pixels, ppi=image.ppi)
@@ -69,6 +71,7 @@ def _write(path: Path, image, rendering, extra: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Read the scan, render its generic view, write the image(s) and sidecar(s); exit status."""
     from core.io.pointcloud_io import read_point_cloud
     from core.views import generic_view
 

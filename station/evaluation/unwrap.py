@@ -33,6 +33,7 @@ MAX_MINUTIAE = 25
 
 
 def add_arguments(parser) -> None:
+    """Options of the stage besides the common --seed, --n, --kind, --json."""
     parser.add_argument("--spacing", type=float, default=None,
                         help="scanner grid pitch, mm (default: the FULL phantom profile's, 0.033)")
     parser.add_argument("--radius", type=float, default=0.15, help="local-depth radius, mm (0.15)")
@@ -220,17 +221,13 @@ def locate_in_image(image, points: np.ndarray, tol_mm: float = VISIBLE_TOL_MM) -
 
 
 def _pair_errors(img_xy: np.ndarray, pitch_mm: float, geo: np.ndarray) -> np.ndarray:
-    ok = np.all(np.isfinite(img_xy), axis=1)
-    idx = np.flatnonzero(ok)
-    errs = []
-    for a in range(len(idx)):
-        for b in range(a + 1, len(idx)):
-            i, j = idx[a], idx[b]
-            g = geo[i, j]
-            if np.isfinite(g) and g >= MIN_PAIR_MM:
-                d = np.hypot(*(img_xy[i] - img_xy[j])) * pitch_mm
-                errs.append(abs(d - g) / g)
-    return np.asarray(errs)
+    """|image distance (mm) - geodesic| / geodesic for the located pairs >= MIN_PAIR_MM apart."""
+    d_img = np.hypot(img_xy[:, None, 0] - img_xy[None, :, 0], img_xy[:, None, 1] - img_xy[None, :, 1])
+    d_img = d_img * pitch_mm
+    iu = np.triu_indices(len(img_xy), k=1)
+    d, g = d_img[iu], geo[iu]
+    ok = np.isfinite(d) & np.isfinite(g) & (g >= MIN_PAIR_MM)
+    return np.abs(d[ok] - g[ok]) / g[ok]
 
 
 def measure_scan(scan, surface, minutiae, *, radius_mm=0.15, ppi=500.0, reference_points=2000,
@@ -300,6 +297,7 @@ def measure_scan(scan, surface, minutiae, *, radius_mm=0.15, ppi=500.0, referenc
 
 
 def run(args, progress) -> dict:
+    """Measure both scans of each phantom; medians over scans, pair errors pooled over pairs."""
     per_scan = []
     labels = []
     for k in range(args.n):
