@@ -17,6 +17,7 @@ from __future__ import annotations
 #   and a whole-request deadline bound how long a slow client can hold one of ``max_connections``.
 
 import html
+import io
 import ipaddress
 import json
 import logging
@@ -156,6 +157,7 @@ class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
     server_version = "fpstation-phone/1"
     sys_version = ""
+    default_request_version = "HTTP/1.0"   # so that errors on a garbled request line carry a status line
 
     def setup(self) -> None:
         self.timeout = self.server.phone.config.read_timeout_s
@@ -453,6 +455,8 @@ class PhoneServer:
     def _note_rejection(self, status: int, reason: str, client: str, message: str,
                         body_read: int = 0, filename: str | None = None,
                         ctype: str | None = None) -> None:
+        if len(message) > 300:
+            message = message[:300] + "..."
         entry = {"status": status, "reason": reason, "client": client, "message": message,
                  "body_read": body_read}
         with self._lock:
@@ -510,3 +514,18 @@ def capture_record(capture: Capture) -> dict:
             "sha256": capture.sha256, "device": capture.device.to_dict(),
             "timestamp": capture.timestamp.isoformat(), "quality": dict(capture.quality),
             "meta": dict(capture.meta)}
+
+
+def qr_text(url: str) -> str | None:
+    """The URL as a QR code drawn with block characters (for a terminal), or None when the optional
+    ``qrcode`` package is not installed."""
+    try:
+        import qrcode
+    except ImportError:
+        return None
+    out = io.StringIO()
+    code = qrcode.QRCode(border=2)
+    code.add_data(url)
+    code.make(fit=True)
+    code.print_ascii(out=out, invert=True)
+    return out.getvalue()

@@ -25,12 +25,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import BinaryIO, Iterable
 
-from drivers.errors import DriverError
-
-try:  # the shared protocol error lands in drivers/errors.py; until then root in DriverError
-    from drivers.errors import ProtocolError as _UploadBase
-except ImportError:  # pragma: no cover - depends on the other engineer's progress
-    _UploadBase = DriverError
+from drivers.errors import ProtocolError
 
 #: Default size limit of one upload request body, in bytes (a 12 MP phone JPEG is 3-8 MB).
 DEFAULT_MAX_BYTES = 25 * 1024 * 1024
@@ -47,7 +42,7 @@ MAX_TEXT_FIELD_BYTES = 4 * 1024
 # --------------------------------------------------------------------------- errors
 
 
-class UploadError(_UploadBase):
+class UploadError(ProtocolError):
     """An upload the station refuses; ``status`` is the HTTP status answered, ``reason`` a short code."""
 
     status = 400
