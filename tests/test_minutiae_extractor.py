@@ -201,3 +201,11 @@ def test_holes_in_a_3d_mask_get_no_minutiae_near_them():
     assert not r.mask[hole].any()
     d = np.array([np.hypot(m.x - 190, m.y - 190) for m in r.minutiae])
     assert d.min() >= 40 + 8 - 1                  # the border rule applies at the hole's rim
+
+
+@pytest.mark.parametrize("ppi", [72.0, 96.0, 5000.0])
+def test_implausible_resolution_gives_a_reason(ppi):
+    rng = np.random.default_rng(1)
+    r = get_extractor().extract(FingerImage(rng.integers(0, 255, (300, 300), dtype=np.uint8),
+                                            ppi=ppi))
+    assert r.minutiae == [] and "ppi" in r.reason

@@ -51,6 +51,8 @@ class ExtractionParams:
     min_area : a foreground smaller than this (pixels^2 at 500 ppi) gives no minutiae.
     min_side, max_pixels : smallest image side (pixels at 500 ppi) and the largest image
         (pixels, unscaled) the extractor accepts.
+    min_ppi, max_ppi : resolutions the parameter set works at; outside them (a 72 or 96 dpi
+        tag written by an image editor, say) the image gets no minutiae and a reason.
     max_candidates : more raw crossing-number candidates than this per 100 000 foreground
         pixels (at 500 ppi) means the image is not a fingerprint (a finger has a few hundred).
     max_minutiae : at most this many minutiae are returned, the best quality first (255 is the
@@ -82,6 +84,8 @@ class ExtractionParams:
     min_area: int = 4000
     min_side: int = 48
     max_pixels: int = 4_000_000
+    min_ppi: float = 250.0
+    max_ppi: float = 2000.0
     max_candidates: int = 1500
     max_minutiae: int = 255
 
@@ -234,6 +238,10 @@ class FpstationExtractor(MinutiaeExtractor):
         if h * w > p.max_pixels:
             raise ImageError(f"image of {w}x{h} pixels is larger than the {p.max_pixels} "
                              "pixels a finger image can have; crop it to the finger first")
+        if not p.min_ppi <= image.ppi <= p.max_ppi:
+            return _empty(image, f"resolution {image.ppi:g} ppi is outside the {p.min_ppi:g}-"
+                                 f"{p.max_ppi:g} ppi this extractor works at; give the sensor's "
+                                 "resolution (--ppi) or resample the image")
         if min(h, w) < p.min_side * s:
             return _empty(image, f"image of {w}x{h} pixels is too small for minutiae "
                                  f"(at least {int(p.min_side * s)} pixels a side)")
