@@ -111,11 +111,18 @@ def build_form(photo: bytes, *, filename: str | None = "photo.jpg", content_type
     return out.getvalue(), f"multipart/form-data; boundary={boundary}"
 
 
-def phantom_photos(seed: int = 0, kind: str = "index") -> list[bytes]:
-    """The three phantom phone JPEGs of ``simulate_finger(seed, kind, SMALL)``."""
-    from core.phantom.simulate import SMALL, simulate_finger
+def phantom_photos(seed: int = 0, kind: str = "index", count: int = 3) -> list[bytes]:
+    """The first ``count`` phantom phone JPEGs of ``simulate_finger(seed, kind, SMALL)``.
 
-    return [p.jpeg for p in simulate_finger(seed, kind, SMALL).photos]
+    Made from the surface and the photos' own generators only (the same bytes as
+    ``simulate_finger(...).photos[i].jpeg``, without simulating the scans and the contact roll).
+    """
+    from core.phantom.photo import PHOTO_VIEWS, simulate_photo
+    from core.phantom.simulate import SMALL, phantom_surface
+
+    surface, rngs = phantom_surface(seed, kind)
+    return [simulate_photo(surface, rngs[view], name=view, size=SMALL.photo_size).jpeg
+            for view in list(PHOTO_VIEWS)[:count]]
 
 
 def seeded_script(seed: int, n: int, kinds: Sequence[str] = FAULT_KINDS) -> list[Fault]:

@@ -618,6 +618,9 @@ def _decode(kind: ImageKind, data: bytes, max_pixels: int) -> tuple[int, int]:
                 im.load()
     except UploadError:
         raise
+    except Image.DecompressionBombError:
+        raise UnsupportedMediaError(f"the {kind.name.upper()} has more pixels than the limit of "
+                                    f"{max_pixels}; send a normal phone photo") from None
     except Exception as exc:  # Pillow raises OSError, SyntaxError, ValueError, struct.error, ...
         raise UnsupportedMediaError(f"the {kind.name.upper()} file is corrupt or truncated and "
                                     f"cannot be decoded ({type(exc).__name__}: {str(exc)[:80]})") from None
