@@ -26,6 +26,7 @@ Factory = Callable[..., Device]
 BACKENDS: dict[str, str] = {
     "emu:scanner": "drivers.scanner_serial.emulator:from_url",
     "folder": "drivers.folder_adapter:from_url",
+    "http": "drivers.phone.adapter:from_url",
     "replay": "drivers.replay:from_url",
     "serial": "drivers.scanner_serial.adapter:from_url",
 }
