@@ -19,7 +19,8 @@ import numpy as np
 
 from core.capture import DeviceIdentity, utc_now
 from drivers.errors import (DeviceDisconnectedError, DeviceStateError, DeviceTimeoutError,
-                            DriverError, ProtocolError, translate_os_error)
+                            DeviceUnavailableError, DriverError, ProtocolError,
+                            translate_os_error)
 
 log = logging.getLogger(__name__)
 
@@ -256,6 +257,9 @@ class Device(ABC):
         self._subscribers: list[Callable[[DeviceEvent], None]] = []
         self._identity: DeviceIdentity | None = None
         self._closing = False
+        #: When set, open() refuses a device reporting another serial number (the supervisor
+        #: sets it so that a reconnection finds the same device, not just the same port).
+        self.expected_serial: str | None = None
 
     # -- state and events --------------------------------------------------------------
 
@@ -311,7 +315,13 @@ class Device(ABC):
                 self._set_state(DeviceState.OPENING, "opening")
             try:
                 self._open()
-                self._identity = self._describe()
+                identity = self._describe()
+                if self.expected_serial is not None and identity.serial != self.expected_serial:
+                    raise DeviceUnavailableError(
+                        f"{self.url or self.kind}: found a {identity.model} with serial "
+                        f"{identity.serial}, expected serial {self.expected_serial}; plug the "
+                        "original device back in (or reconfigure the station)")
+                self._identity = identity
             except BaseException as exc:
                 err = self._translate_any(exc, opening=True)
                 try:
@@ -386,6 +396,16 @@ class Device(ABC):
     def detect(cls) -> list[DeviceInfo]:
         """Devices of this backend present on the machine (default: none can be detected)."""
         return []
+
+    def ping(self, timeout: float | None = None) -> None:
+        """Check that the device still answers (the supervisor's health check).
+
+        Raises :class:`DeviceDisconnectedError` (and moves to LOST) when it went away.
+        """
+        self._call("ping", self._ping, timeout)
+
+    def _ping(self, timeout: float) -> None:
+        """Backends with a cheap status request override this (default: nothing to check)."""
 
     # -- the one place calls go through ------------------------------------------------
 

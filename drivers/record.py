@@ -1,0 +1,230 @@
+"""The recording tap: wraps a live device and writes every capture into a recorded session.
+
+Like pyserial's ``spy://`` it sits around the real driver (no second code path): the wrapped
+device's own call runs, and its result is written and hashed by ``core.session.SessionWriter``
+before the tap returns it, so a capture the station sees is a capture on disk.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import threading
+from typing import Callable, Iterator
+
+from core.capture import DeviceIdentity
+from core.errors import SessionError
+from core.finger import FingerPosition
+from core.session import SAMPLED_FRAME_COUNT, SessionCapture, SessionWriter, sample_indices
+from drivers.base import (ContactFrame, ContactSensor, Device, DeviceEvent,
+                          DeviceState, PhoneCamera, PhotoResult, RetryResult, Scanner3D,
+                          ScanResult, SequenceResult, TriggerEvent, TriggerInput)
+from drivers.errors import DeviceStateError, DriverError
+
+
+class RecordingError(DriverError):
+    """The tap could not record a capture (no target step set, or the session refused it)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """Where the next capture goes: finger position, protocol step, and what it retakes."""
+
+    position: int
+    step: str
+    retake_of: str | None = None
+
+
+class Recorder:
+    """A session writer and the current target; :meth:`wrap` makes recording devices.
+
+    The station (or a test) says where captures go with :meth:`target` (a context manager) or
+    :meth:`set_target`; a capture made with no target raises :class:`RecordingError` before the
+    device is asked, so nothing is captured that cannot be recorded.
+    """
+
+    def __init__(self, writer: SessionWriter):
+        self.writer = writer
+        self._target: Target | None = None
+        self._lock = threading.Lock()
+        self.recorded: list[SessionCapture] = []
+
+    def set_target(self, position: int | None, step: str | None = None, *,
+                   retake_of: str | None = None) -> None:
+        with self._lock:
+            self._target = None if position is None else Target(int(position), str(step),
+                                                                 retake_of)
+
+    @contextlib.contextmanager
+    def target(self, position: int, step: str, *, retake_of: str | None = None) -> Iterator[None]:
+        self.set_target(position, step, retake_of=retake_of)
+        try:
+            yield
+        finally:
+            self.set_target(None)
+
+    def current(self, what: str) -> Target:
+        with self._lock:
+            target = self._target
+        if target is None:
+            raise RecordingError(f"recording tap: {what} without a target; call "
+                                 "recorder.set_target(position, step) first")
+        return target
+
+    def wrap(self, device: Device) -> Device:
+        """A device of the same kind that records what ``device`` captures."""
+        for base, cls in ((Scanner3D, RecordingScanner3D), (ContactSensor, RecordingContactSensor),
+                          (PhoneCamera, RecordingPhoneCamera), (TriggerInput, RecordingTrigger)):
+            if isinstance(device, base):
+                return cls(device, self)
+        raise RecordingError(f"recording tap: cannot wrap {type(device).__name__}")
+
+    def _add(self, target: Target, data: bytes, **kwargs) -> SessionCapture:
+        try:
+            cap = self.writer.add_capture(target.position, target.step, data,
+                                          retake_of=target.retake_of, **kwargs)
+        except SessionError as exc:
+            raise RecordingError(f"recording tap: the capture could not be recorded: {exc}") \
+                from exc
+        self.recorded.append(cap)
+        return cap
+
+
+def _with_capture(result, caps: list[SessionCapture]):
+    ids = [c.id for c in caps]
+    return dataclasses.replace(result, meta={**result.meta,
+                                             "capture_id": ids[0] if len(ids) == 1 else ids})
+
+
+class _Tap:
+    """Delegation of a device's life cycle, state and events to the wrapped device."""
+
+    def __init__(self, inner: Device, recorder: Recorder):
+        Device.__init__(self, inner.url, timeout=inner.default_timeout, retries=0)
+        self.inner = inner
+        self.recorder = recorder
+
+    @property
+    def state(self) -> DeviceState:
+        return self.inner.state
+
+    def subscribe(self, callback: Callable[[DeviceEvent], None]) -> Callable[[], None]:
+        return self.inner.subscribe(callback)
+
+    def open(self):
+        self.inner.open()
+        return self
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def reopen(self) -> None:
+        self.inner.reopen()
+
+    def ping(self, timeout: float | None = None) -> None:
+        self.inner.ping(timeout)
+
+    def describe(self) -> DeviceIdentity:
+        return self.inner.describe()
+
+    @property
+    def expected_serial(self):
+        return self.inner.expected_serial
+
+    @expected_serial.setter
+    def expected_serial(self, value):
+        if hasattr(self, "inner"):
+            self.inner.expected_serial = value
+
+    def _open(self) -> None:
+        raise DeviceStateError("a recording tap opens its wrapped device")  # pragma: no cover
+
+    def _close(self) -> None:  # pragma: no cover
+        pass
+
+    def _describe(self) -> DeviceIdentity:  # pragma: no cover
+        return self.inner.describe()
+
+    def __repr__(self) -> str:
+        return f"<recording {self.inner!r}>"
+
+
+class RecordingScanner3D(_Tap, Scanner3D):
+    def capture(self, timeout: float | None = None) -> ScanResult | RetryResult:
+        target = self.recorder.current("capture")
+        result = self.inner.capture(timeout)
+        if isinstance(result, RetryResult):
+            return result
+        cap = self.recorder._add(target, result.data, device=result.device,
+                                 timestamp=result.timestamp, quality=result.quality,
+                                 meta=result.meta)
+        return _with_capture(result, [cap])
+
+    def _capture(self, timeout: float):  # pragma: no cover - capture() is overridden
+        raise NotImplementedError
+
+
+class RecordingContactSensor(_Tap, ContactSensor):
+    def capture_sequence(self, n_frames: int,
+                         timeout: float | None = None) -> SequenceResult | RetryResult:
+        target = self.recorder.current("capture_sequence")
+        result = self.inner.capture_sequence(n_frames, timeout)
+        if isinstance(result, RetryResult):
+            return result
+        n = len(result.frames)
+        sampled = set(sample_indices(n)) if n >= SAMPLED_FRAME_COUNT else set()
+        caps = []
+        writer = self.recorder.writer
+        with writer.batch():
+            for i, frame in enumerate(result.frames):
+                caps.append(self.recorder._add(
+                    target, frame.png(), device=result.device, timestamp=frame.timestamp,
+                    meta=frame.header, frame_index=frame.index, sampled=i in sampled))
+        if sampled and target.retake_of is None:
+            try:
+                writer.mark_step(FingerPosition(target.position), target.step, "done")
+            except SessionError as exc:
+                raise RecordingError(f"recording tap: sequence recorded but the step could "
+                                     f"not be marked done: {exc}") from exc
+        return _with_capture(result, caps)
+
+    def read_frame(self, timeout: float | None = None) -> ContactFrame | RetryResult:
+        """Live view: passed through, not recorded."""
+        return self.inner.read_frame(timeout)
+
+    def _capture_sequence(self, n_frames, timeout):  # pragma: no cover
+        raise NotImplementedError
+
+    def _read_frame(self, timeout):  # pragma: no cover
+        raise NotImplementedError
+
+
+class RecordingPhoneCamera(_Tap, PhoneCamera):
+    def wait_photo(self, timeout: float | None = None) -> PhotoResult | RetryResult:
+        target = self.recorder.current("wait_photo")
+        result = self.inner.wait_photo(timeout)
+        if isinstance(result, RetryResult):
+            return result
+        cap = self.recorder._add(target, result.data, device=result.device,
+                                 timestamp=result.timestamp,
+                                 meta={**result.meta, "filename": result.filename,
+                                       "content_type": result.content_type})
+        return _with_capture(result, [cap])
+
+    def _wait_photo(self, timeout):  # pragma: no cover
+        raise NotImplementedError
+
+
+class RecordingTrigger(_Tap, TriggerInput):
+    """Presses are not captures: passed through, not recorded."""
+
+    def wait_press(self, timeout: float | None = None) -> TriggerEvent:
+        return self.inner.wait_press(timeout)
+
+    def _wait_press(self, timeout):  # pragma: no cover
+        raise NotImplementedError
+
+
+def record(device: Device, writer: SessionWriter) -> tuple[Device, Recorder]:
+    """Wrap ``device`` in a tap writing to ``writer``; returns (recording device, recorder)."""
+    recorder = Recorder(writer)
+    return recorder.wrap(device), recorder
