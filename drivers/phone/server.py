@@ -178,8 +178,10 @@ class _Handler(BaseHTTPRequestHandler):
     # -- routing
     def _authorised(self) -> bool:
         phone = self.server.phone
-        split = urlsplit(self.path)
-        if split.path != "/":
+        # The request line's own target: the standard library collapses a leading "//" in self.path.
+        words = self.requestline.split()
+        split = urlsplit(words[1] if len(words) >= 2 else self.path)
+        if split.path != "/" or split.netloc or split.scheme:
             self._refuse(403, "forbidden", "unknown path; open the URL the station shows")
             return False
         tokens = parse_qs(split.query, keep_blank_values=True).get("token", [])
