@@ -18,10 +18,11 @@ from core.session import SAMPLED_FRAME_COUNT, SessionCapture, SessionWriter, sam
 from drivers.base import (ContactFrame, ContactSensor, Device, DeviceEvent,
                           DeviceState, PhoneCamera, PhotoResult, RetryResult, Scanner3D,
                           ScanResult, SequenceResult, TriggerEvent, TriggerInput)
-from drivers.errors import DeviceStateError, DriverError
+from drivers.base import _check_timeout
+from drivers.errors import DeviceStateError
 
 
-class RecordingError(DriverError):
+class RecordingError(DeviceStateError):
     """The tap could not record a capture (no target step set, or the session refused it)."""
 
 
@@ -150,6 +151,7 @@ class _Tap:
 
 class RecordingScanner3D(_Tap, Scanner3D):
     def capture(self, timeout: float | None = None) -> ScanResult | RetryResult:
+        _check_timeout(timeout, 1.0)
         target = self.recorder.current("capture")
         result = self.inner.capture(timeout)
         if isinstance(result, RetryResult):
@@ -166,6 +168,7 @@ class RecordingScanner3D(_Tap, Scanner3D):
 class RecordingContactSensor(_Tap, ContactSensor):
     def capture_sequence(self, n_frames: int,
                          timeout: float | None = None) -> SequenceResult | RetryResult:
+        _check_timeout(timeout, 1.0)
         target = self.recorder.current("capture_sequence")
         result = self.inner.capture_sequence(n_frames, timeout)
         if isinstance(result, RetryResult):
@@ -200,6 +203,7 @@ class RecordingContactSensor(_Tap, ContactSensor):
 
 class RecordingPhoneCamera(_Tap, PhoneCamera):
     def wait_photo(self, timeout: float | None = None) -> PhotoResult | RetryResult:
+        _check_timeout(timeout, 1.0)
         target = self.recorder.current("wait_photo")
         result = self.inner.wait_photo(timeout)
         if isinstance(result, RetryResult):
