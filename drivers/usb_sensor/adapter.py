@@ -18,6 +18,7 @@ from __future__ import annotations
 import array
 import errno
 import logging
+import threading
 from collections import deque
 
 import numpy as np
@@ -27,8 +28,8 @@ import usb.util
 from core.capture import DeviceIdentity, utc_now
 from drivers.base import (ContactFrame, ContactSensor, DeviceInfo, RetryReason, RetryResult,
                           SequenceResult)
-from drivers.errors import (DeviceDisconnectedError, DevicePermissionError, DeviceTimeoutError,
-                            DeviceUnavailableError, DriverError, ProtocolError,
+from drivers.errors import (DeviceDisconnectedError, DevicePermissionError, DeviceStateError,
+                            DeviceTimeoutError, DeviceUnavailableError, DriverError, ProtocolError,
                             translate_os_error, udev_hint)
 from drivers.url import DeviceURL, Option, format_url, parse_url
 from drivers.usb_sensor import protocol as P
@@ -100,6 +101,11 @@ class UsbContactSensor(ContactSensor):
         self._streaming = False
         self._buf: array.array | None = None
         self._events = {"dropped": 0, "corrupt": 0, "garbage_bytes": 0, "restarts": 0}
+        # close() may come from another thread while a call waits in a transfer: it sets
+        # _stop and takes _io, which a transfer holds for at most transfer_ms, so the handle
+        # is never released under a running libusb transfer.
+        self._io = threading.RLock()
+        self._stop_flag = False
 
     @property
     def _what(self) -> str:
@@ -157,6 +163,7 @@ class UsbContactSensor(ContactSensor):
                                      "serial= option")
 
     def _open(self) -> None:
+        self._stop_flag = False
         self._dev = None
         dev, serial = self._find()
         self._dev = dev
@@ -178,12 +185,10 @@ class UsbContactSensor(ContactSensor):
             raise ProtocolError(f"{self._what}: interface {self.interface} has no bulk-in "
                                 "endpoint; is this the FTIR sensor?")
         self._ep_in = ep.bEndpointAddress
-        self._ident = P.decode_identity(
-            dev.ctrl_transfer(_VENDOR_IN, P.REQ_IDENTIFY, 0, 0, P.IDENTIFY_STRUCT.size, _CTRL_MS))
+        self._ident = P.decode_identity(self._ctrl_in(P.REQ_IDENTIFY, P.IDENTIFY_STRUCT.size))
         self._ctrl_out(P.REQ_STOP)  # a previous session may have left it streaming
         self._ctrl_out(P.REQ_SET_EXPOSURE, P.encode_exposure(self.exposure_us))
-        got = P.decode_exposure(dev.ctrl_transfer(_VENDOR_IN, P.REQ_GET_EXPOSURE, 0, 0, 4,
-                                                  _CTRL_MS))
+        got = P.decode_exposure(self._ctrl_in(P.REQ_GET_EXPOSURE, 4))
         if got != self.exposure_us:
             raise ProtocolError(f"{self._what}: exposure set to {self.exposure_us} us but the "
                                 f"sensor reports {got} us")
@@ -194,6 +199,11 @@ class UsbContactSensor(ContactSensor):
         self._buf = array.array("B", bytes(-(-size // 512) * 512))
 
     def _close(self) -> None:
+        self._stop_flag = True
+        with self._io:
+            self._release()
+
+    def _release(self) -> None:
         dev, self._dev = self._dev, None
         self._frames.clear()
         if dev is None:
@@ -228,8 +238,22 @@ class UsbContactSensor(ContactSensor):
 
     # -- transfers ----------------------------------------------------------------------
 
-    def _ctrl_out(self, request: int, data: bytes | None = None) -> None:
-        self._dev.ctrl_transfer(_VENDOR_OUT, request, 0, 0, data, _CTRL_MS)
+    def _ctrl(self, rtype: int, request: int, data_or_length, ms: int = _CTRL_MS):
+        """A vendor request. Every request of this protocol is idempotent, so a STALLed one is
+        sent once more (a stall clears at the next SETUP packet)."""
+        try:
+            return self._dev.ctrl_transfer(rtype, request, 0, 0, data_or_length, ms)
+        except usb.core.USBError as exc:
+            if exc.errno != errno.EPIPE:
+                raise
+            log.info("%s: request %#x stalled; repeating it once", self._what, request)
+            return self._dev.ctrl_transfer(rtype, request, 0, 0, data_or_length, ms)
+
+    def _ctrl_out(self, request: int, data: bytes | None = None, ms: int = _CTRL_MS) -> None:
+        self._ctrl(_VENDOR_OUT, request, data, ms)
+
+    def _ctrl_in(self, request: int, length: int) -> bytes:
+        return bytes(self._ctrl(_VENDOR_IN, request, length))
 
     def _start(self) -> None:
         if not self._streaming:
@@ -239,16 +263,20 @@ class UsbContactSensor(ContactSensor):
             self._streaming = True
 
     def stop_streaming(self) -> None:
-        """Stop the live stream started by :meth:`read_frame` (``capture_sequence`` stops its own)."""
+        """Stop the live stream started by :meth:`read_frame` (best effort: a sensor that is
+        gone or refuses is stopped at the next open)."""
         with self._call_lock:
             if self._streaming and self._dev is not None:
                 self._streaming = False
-                self._ctrl_out(P.REQ_STOP)
+                try:
+                    self._ctrl_out(P.REQ_STOP)
+                except usb.core.USBError as exc:
+                    log.info("%s: stopping the stream failed: %s", self._what, exc)
 
-    def _stop(self) -> None:
+    def _stop(self, ms: int = _CTRL_MS) -> None:
         if self._streaming:
             self._streaming = False
-            self._ctrl_out(P.REQ_STOP)
+            self._ctrl_out(P.REQ_STOP, ms=ms)
 
     def _next_frame(self, deadline: float, clock) -> P.Frame:
         """The next intact frame; bulk-in transfers until one completes or the deadline passes."""
@@ -258,10 +286,13 @@ class UsbContactSensor(ContactSensor):
                 raise DeviceTimeoutError(f"{self._what}: no complete frame within the timeout; "
                                          "check the sensor and try again")
             ms = max(1, min(self.transfer_ms, int(remaining * 1000)))
-            try:
-                n = self._dev.read(self._ep_in, self._buf, ms)
-            except usb.core.USBTimeoutError:
-                continue
+            with self._io:
+                if self._stop_flag or self._dev is None:
+                    raise DeviceStateError(f"{self._what}: closed while waiting for a frame")
+                try:
+                    n = self._dev.read(self._ep_in, self._buf, ms)
+                except usb.core.USBTimeoutError:
+                    continue
             for event in self._reasm.feed(memoryview(self._buf)[:n]):
                 if isinstance(event, P.Frame):
                     self._frames.append(event)
@@ -305,7 +336,7 @@ class UsbContactSensor(ContactSensor):
         finally:
             if self._dev is not None:
                 try:
-                    self._stop()
+                    self._stop(ms=200)  # short: after a timeout the sensor may still be mute
                 except usb.core.USBError as exc:
                     if exc.errno in (errno.ENODEV, errno.ENOENT):
                         raise

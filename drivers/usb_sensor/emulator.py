@@ -640,6 +640,10 @@ def from_url(url="emu://contact", **kwargs):
     if parsed.netloc not in ("contact", "ftir"):
         raise DeviceURLError(f"{url}: the FTIR emulator is emu://contact, not emu://{parsed.netloc}")
     opts = parsed.options(emu_options())
+    try:
+        faults = parse_faults(opts["faults"], seed=opts["seed"], span=opts["span"])
+    except ValueError as exc:
+        raise DeviceURLError(f"{url}: {exc}") from None
     if opts["frames"] == "ramp":
         try:
             w, h = (int(v) for v in opts["size"].lower().split("x"))
@@ -648,10 +652,6 @@ def from_url(url="emu://contact", **kwargs):
         frames = ramp_frames(w, h)
     else:
         frames = phantom_frames(opts["seed"], opts["finger"])
-    try:
-        faults = parse_faults(opts["faults"], seed=opts["seed"], span=opts["span"])
-    except ValueError as exc:
-        raise DeviceURLError(f"{url}: {exc}") from None
     config = EmulatorConfig(seed=opts["seed"], serial=opts["serial"],
                             frame_period_s=opts["period_ms"] / 1000.0, faults=faults,
                             no_answer_s=opts["no_answer_ms"] / 1000.0,
