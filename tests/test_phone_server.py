@@ -198,6 +198,14 @@ def test_rejections_are_logged(serve, caplog):
     assert "refused: 415" in line and "'../../x.jpg'" in line and "127.0.0.1" in line
 
 
+def test_logs_never_show_the_token(serve, caplog):
+    server = serve()
+    with caplog.at_level("DEBUG", logger="fpstation.phone"):
+        _request(server, "GET", f"/?token={server.token}")
+        _raw_exchange(server, f"BAD{server.token} x\r\n\r\n".encode())
+    assert "GET /?token=***" in caplog.text and server.token not in caplog.text
+
+
 # --------------------------------------------------------------------------- storage
 
 
@@ -443,6 +451,35 @@ def test_adapter_open_fails_clearly_on_a_busy_port():
     with PhoneHttpCamera("http://127.0.0.1:0") as first:
         with pytest.raises(DeviceUnavailableError, match="cannot listen"):
             PhoneHttpCamera(f"http://127.0.0.1:{first.server.port}").open()
+
+
+# --------------------------------------------------------------------------- the shared contract
+
+try:  # the abstract contract of every PhoneCamera backend (tests/test_drivers_contract.py)
+    from test_drivers_contract import PhoneCameraContract
+except ImportError:  # pragma: no cover - the contract file is another engineer's
+    PhoneCameraContract = None
+
+_CONTRACT_PHOTO: list[bytes] = []
+
+
+def _contract_photo() -> bytes:
+    if not _CONTRACT_PHOTO:
+        _CONTRACT_PHOTO.extend(phantom_photos(seed=8, count=1))
+    return _CONTRACT_PHOTO[0]
+
+
+if PhoneCameraContract is not None:
+    class TestPhoneHttpCameraContract(PhoneCameraContract):
+        """The shared PhoneCamera contract on the real HTTP backend; photos come from the emulator."""
+
+        def make_device(self):
+            from drivers.registry import make_device
+            return make_device("http://127.0.0.1:0?timeout=10")
+
+        def provide_photo(self, device):
+            result = PhoneEmulator(device.phone_url).post(_contract_photo())
+            assert result.status == 201, result
 
 
 # --------------------------------------------------------------------------- the command

@@ -167,7 +167,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     # -- logging: the standard library's access log goes to our logger at debug level
     def log_message(self, format: str, *args) -> None:
-        log.debug("phone %s: " + format, self.client_address[0], *args)
+        log.debug("phone %s: %s", self.client_address[0], self.server.phone.redact(format % args))
 
     def send_error(self, code, message=None, explain=None) -> None:
         # Request-line errors raised by BaseHTTPRequestHandler itself (400, 414, 431, 501).
@@ -299,8 +299,7 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_header("Referrer-Policy", "no-referrer")     # the URL carries the token
             self.send_header("X-Content-Type-Options", "nosniff")
             self.send_header("Content-Security-Policy",
-                             "default-src 'none'; style-src 'unsafe-inline'; script-src 'unsafe-inline'; "
-                             "img-src blob:; form-action 'self'")
+                             "default-src 'none'; style-src 'unsafe-inline'; form-action 'self'")
             for k, v in (headers or {}).items():
                 self.send_header(k, v)
             self.end_headers()
@@ -446,6 +445,10 @@ class PhoneServer:
                 f"<h1>{'Received' if ok else 'Not received'}</h1><p>{html.escape(message)}</p>"
                 f"<p><a href='{html.escape(self.url, quote=True)}'>Take another photo</a></p>")
 
+    def redact(self, text: str) -> str:
+        """``text`` with the token replaced by ``***`` (for logs)."""
+        return text.replace(self.token, "***")
+
     # -- bookkeeping (thread-safe)
     def _note_accepted(self, photo: AcceptedPhoto) -> None:
         with self._lock:
@@ -457,6 +460,7 @@ class PhoneServer:
     def _note_rejection(self, status: int, reason: str, client: str, message: str,
                         body_read: int = 0, filename: str | None = None,
                         ctype: str | None = None) -> None:
+        message = self.redact(message)
         if len(message) > 300:
             message = message[:300] + "..."
         entry = {"status": status, "reason": reason, "client": client, "message": message,
