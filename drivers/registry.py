@@ -24,11 +24,15 @@ Factory = Callable[..., Device]
 #: ``from_url(url: DeviceURL, **kwargs) -> Device`` and may expose ``detect() -> list[DeviceInfo]``.
 #: One line per backend; keep it sorted.
 BACKENDS: dict[str, str] = {
+    "emu:contact": "drivers.usb_sensor.emulator:from_url",
+    "emu:pedal": "drivers.hid_pedal.emulator:from_url",
     "emu:scanner": "drivers.scanner_serial.emulator:from_url",
     "folder": "drivers.folder_adapter:from_url",
+    "hid": "drivers.hid_pedal.adapter:from_url",
     "http": "drivers.phone.adapter:from_url",
     "replay": "drivers.replay:from_url",
     "serial": "drivers.scanner_serial.adapter:from_url",
+    "usb": "drivers.usb_sensor.adapter:from_url",
 }
 
 _registered: dict[str, Factory | str] = {}
