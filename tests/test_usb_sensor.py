@@ -25,11 +25,15 @@ from drivers.base import ContactFrame, DeviceState, RetryResult, SequenceResult
 from drivers.errors import (DeviceDisconnectedError, DevicePermissionError, DeviceStateError,
                             DeviceTimeoutError, DeviceUnavailableError, DeviceURLError,
                             ProtocolError)
+from drivers.registry import make_device
+from drivers.supervise import Backoff, Supervisor
 from drivers.usb_sensor import protocol as P
 from drivers.usb_sensor.adapter import UsbContactSensor, detect
 from drivers.usb_sensor.emulator import (PID, VID, EmulatorConfig, Fault, FtirEmulator, from_url,
                                          parse_faults, phantom_frames, ramp_frames,
                                          random_faults)
+
+from test_drivers_contract import ContactSensorContract, no_leaked_fds  # noqa: F401,E402
 
 FUZZ = os.environ.get("FPSTATION_FUZZ") == "1"
 SMALL = ramp_frames(64, 48, 4)
@@ -420,26 +424,30 @@ def reconnect(device, backoff=(0.01, 0.02, 0.05, 0.1, 0.2)) -> int:
 
 def test_seeded_random_faults_across_a_sequence(tmp_path):
     """>= 50 random faults over a 120-frame phantom sequence: the roll completes, every acknowledged
-    frame is intact and recorded with its sha256, and the sensor is back after every unplug."""
+    frame is intact and recorded with its sha256, and the supervisor brings the sensor back after
+    every unplug within the configured back-off."""
     source = phantom_frames(0)
     faults = random_faults(60, seed=5, span=110)
     kinds = {f.kind for f in faults}
     assert len(faults) >= 50 and {"unplug", "crc", "truncate", "garbage", "drop"} <= kinds
     sensor = from_url("emu://contact?seed=0&period_ms=0&no_answer_ms=30&slow_ms=15",
                       faults=faults, unplug_polls=2)
-    sensor.retries = 3  # a STALLed start is repeated
-    backoff = (0.01, 0.02, 0.05, 0.1, 0.2)
+    sensor.retries = 3  # a request STALLed twice is repeated by the base class
+    backoff = Backoff(initial_s=0.01, factor=2.0, max_s=0.05)
+    attempts: list[tuple[int, float, object]] = []
     frames: list[ContactFrame] = []
-    attempts = []
-    with SessionWriter(tmp_path / "session", session_id="fault-run", station_id="test",
-                       software_version="test", operator="pytest",
-                       subject_pseudonym="phantom-0") as writer, writer.batch(), sensor:
+    writer = SessionWriter(tmp_path / "session", session_id="fault-run", station_id="test",
+                           software_version="test", operator="pytest",
+                           subject_pseudonym="phantom-0")
+    supervisor = Supervisor(sensor, backoff=backoff,
+                            on_attempt=lambda n, d, e: attempts.append((n, d, e)))
+    with writer, writer.batch(), supervisor:
         identity = sensor.describe()
         while len(frames) < 120:
             try:
                 frame = sensor.read_frame(timeout=10)
             except DeviceDisconnectedError:
-                attempts.append(reconnect(sensor, backoff))
+                assert supervisor.wait_ready(10), "the sensor did not come back"
                 continue
             assert intact(frame, source)
             writer.add_capture(2, "contact-roll", encode_image(frame.image, "png", ppi=500),
@@ -448,8 +456,13 @@ def test_seeded_random_faults_across_a_sequence(tmp_path):
             frames.append(frame)
         sensor.stop_streaming()
     unplugs = sum(f.kind == "unplug" for f in faults)
-    assert len(attempts) == unplugs == sensor.emulator.unplugs and unplugs >= 2
-    assert all(a <= len(backoff) for a in attempts)
+    assert unplugs >= 2 and sensor.emulator.unplugs == unplugs
+    assert supervisor.restorations == unplugs
+    # two enumerations without the sensor, back at the third attempt, every time
+    failures = [e for _, _, e in attempts if e is not None]
+    assert len(attempts) == 3 * unplugs and len(failures) == 2 * unplugs
+    assert all(isinstance(e, DeviceUnavailableError) for e in failures)
+    assert supervisor.max_delay_used <= backoff.max_s
     session = read_session(tmp_path / "session", verify=True)
     recorded = session.captures(2, "contact-roll")
     assert len(recorded) == 120
@@ -458,7 +471,7 @@ def test_seeded_random_faults_across_a_sequence(tmp_path):
         assert cap.sha256 == sha256_bytes(data)
         assert np.array_equal(ContactFrame(0, data=data).array(), frame.image)
     stats = sensor.stats
-    assert stats["dropped"] > 0 and stats["corrupt"] > 0 and stats["restarts"] == 0
+    assert stats["dropped"] > 0 and stats["corrupt"] > 0
 
 
 def test_contact_emulator_default_is_the_phantom_at_500_ppi():
@@ -468,3 +481,34 @@ def test_contact_emulator_default_is_the_phantom_at_500_ppi():
         s.stop_streaming()
     assert frame.image.shape == (640, 640) and frame.ppi == 500.0
     assert np.array_equal(frame.image, phantom_frames(0)[0])
+
+
+# ------------------------------------------------------------------------------ contract
+
+class TestEmulatedUsbContactSensor(ContactSensorContract):
+    """The shared ContactSensor contract on the adapter over the emulated pyusb backend."""
+
+    def make_device(self):
+        return make_device("emu://contact?frames=ramp&size=64x48&period_ms=0")
+
+
+class TestEmulatedUsbContactSensorFaulty(ContactSensorContract):
+    """The same contract while the sensor sends garbage, bad CRCs and truncated transfers."""
+
+    def make_device(self):
+        return make_device("emu://contact?frames=ramp&size=64x48&period_ms=0"
+                           "&faults=garbage@1,crc@2,truncate@4,drop@6,corrupt@9,stall@3")
+
+    def test_sensor_pings(self, opened):
+        opened.ping(timeout=2)
+        opened.emulator.unplug()
+        with pytest.raises(DeviceDisconnectedError):
+            opened.ping(timeout=2)
+        assert opened.state == DeviceState.LOST
+
+
+@pytest.mark.skipif(not os.environ.get("FPSTATION_DEVICE_CONTACT"),
+                    reason="set FPSTATION_DEVICE_CONTACT=usb://VID:PID?serial=... for hardware")
+class TestHardwareUsbContactSensor(ContactSensorContract):
+    def make_device(self):
+        return make_device(os.environ["FPSTATION_DEVICE_CONTACT"])

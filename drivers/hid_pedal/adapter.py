@@ -14,6 +14,7 @@ from __future__ import annotations
 # The transport seam is the hidapi module: ``HidPedal(url, hidapi=...)`` takes any object with
 # ``enumerate(vid, pid)`` and ``device()`` (the emulator's EmulatedHidApi is one); default ``hid``.
 import logging
+import threading
 from collections import deque
 
 from core.capture import DeviceIdentity, utc_now
@@ -69,6 +70,10 @@ class HidPedal(TriggerInput):
         self._edges: deque = deque()
         self.bad_reports = 0
         self.releases = 0
+        # close() from another thread during a wait: it sets _stop and takes _io, which a read
+        # holds for at most poll_ms (hidapi must not close a handle another thread reads from)
+        self._io = threading.RLock()
+        self._stop_flag = False
 
     @property
     def _what(self) -> str:
@@ -87,6 +92,7 @@ class HidPedal(TriggerInput):
     # -- life cycle ---------------------------------------------------------------------
 
     def _open(self) -> None:
+        self._stop_flag = False
         api = self._api if self._api is not None else _hid_module()
         listed = [d for d in api.enumerate(self.vid, self.pid)
                   if self.serial is None or d.get("serial_number") == self.serial]
@@ -116,13 +122,15 @@ class HidPedal(TriggerInput):
         self._edges.clear()
 
     def _close(self) -> None:
-        dev, self._dev = self._dev, None
-        self._edges.clear()
-        if dev is not None:
-            try:
-                dev.close()
-            except (OSError, ValueError):
-                pass
+        self._stop_flag = True
+        with self._io:
+            dev, self._dev = self._dev, None
+            self._edges.clear()
+            if dev is not None:
+                try:
+                    dev.close()
+                except (OSError, ValueError):
+                    pass
 
     def _on_lost(self, err: DriverError) -> None:
         self._close()
@@ -133,6 +141,13 @@ class HidPedal(TriggerInput):
                               serial or self.serial or "unknown", "unknown", self.url)
 
     # -- presses ------------------------------------------------------------------------
+
+    def _ping(self, timeout: float) -> None:
+        """Read the serial string: hidapi fails (OSError) once the device node is gone."""
+        with self._io:
+            if self._stop_flag or self._dev is None:
+                raise DeviceStateError(f"{self._what}: closed")
+            self._dev.get_serial_number_string()
 
     def _wants(self, edge: P.Edge) -> bool:
         return edge.pressed and (self.button == "any" or edge.button == self.button)
@@ -156,7 +171,11 @@ class HidPedal(TriggerInput):
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise DeviceTimeoutError(f"{self._what}: no press within {timeout:.3g} s; press the pedal, or check its cable")
-            data = self._dev.read(_READ_SIZE, max(1, min(self.poll_ms, int(remaining * 1000))))
+            with self._io:
+                if self._stop_flag or self._dev is None:
+                    raise DeviceStateError(f"{self._what}: closed while waiting for a press")
+                data = self._dev.read(_READ_SIZE,
+                                      max(1, min(self.poll_ms, int(remaining * 1000))))
             if not data:
                 continue
             try:

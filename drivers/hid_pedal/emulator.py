@@ -263,6 +263,12 @@ class EmulatedHidDevice:
             raise ValueError("not open")
         return self._api.pedal
 
+    def _need_present(self) -> EmulatedPedal:
+        pedal = self._need_open()
+        if not pedal.present or pedal.generation != self._generation:
+            raise OSError("get string failed")  # hidapi: the device node is gone
+        return pedal
+
     def open(self, vendor_id=0, product_id=0, serial_number=None):
         pedal, cfg = self._api.pedal, self._api.pedal.config
         with pedal._lock:
@@ -299,13 +305,13 @@ class EmulatedHidDevice:
         return 0
 
     def get_manufacturer_string(self):
-        return self._need_open().config.manufacturer
+        return self._need_present().config.manufacturer
 
     def get_product_string(self):
-        return self._need_open().config.product
+        return self._need_present().config.product
 
     def get_serial_number_string(self):
-        return self._need_open().config.serial
+        return self._need_present().config.serial
 
     def get_report_descriptor(self):
         self._need_open()

@@ -316,6 +316,17 @@ class UsbContactSensor(ContactSensor):
                                     "payload_crc": h.payload_crc, "exposure_us": self.exposure_us,
                                     "width": h.width, "height": h.height})
 
+    def _ping(self, timeout: float) -> None:
+        """GET_STATUS: a cheap request that fails with ENODEV when the sensor is gone."""
+        ms = max(1, min(_CTRL_MS, int(timeout * 1000)))
+        with self._io:
+            if self._stop_flag or self._dev is None:
+                raise DeviceStateError(f"{self._what}: closed")
+            status = bytes(self._dev.ctrl_transfer(_VENDOR_IN, P.REQ_GET_STATUS, 0, 0, 4, ms))
+        if len(status) != 4:
+            raise ProtocolError(f"{self._what}: GET_STATUS answered {len(status)} bytes, "
+                                "expected 4")
+
     def _read_frame(self, timeout: float) -> ContactFrame | RetryResult:
         import time
         self._start()
