@@ -14,6 +14,7 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -320,6 +321,27 @@ def test_too_many_connections_get_503(serve):
         resp.read()
 
 
+def test_stop_ends_a_stalled_upload_at_once(photos):
+    server = PhoneServer(lambda p: {}, PhoneServerConfig(read_timeout_s=60, request_timeout_s=600))
+    server.start()
+    body, ctype = build_form(photos[0])
+    sock = socket.create_connection(server.address, timeout=30)
+    try:
+        sock.sendall((f"POST /?token={server.token} HTTP/1.1\r\nHost: x\r\nContent-Type: {ctype}\r\n"
+                      f"Content-Length: {len(body)}\r\n\r\n").encode() + body[:1000])
+        _request(server, "GET", f"/?token={server.token}")   # the stalled upload is being served
+        began = time.monotonic()
+        server.stop()
+        assert time.monotonic() - began < 30                  # not the 60 s read timeout
+        try:
+            assert sock.recv(100) == b""                      # the server closed its end
+        except ConnectionResetError:
+            pass
+    finally:
+        sock.close()
+    assert not any(t.name.startswith("phone-server") for t in threading.enumerate())
+
+
 def test_bad_port_is_a_clear_error(serve):
     server = serve()
     from drivers.phone.server import PhoneServerError
@@ -492,6 +514,8 @@ def _cli(*args, **kw) -> subprocess.Popen:
 
 def test_phone_server_command_prints_the_url_then_one_json_line_per_capture(tmp_path, photos):
     proc = _cli("--port", "0", "--out", str(tmp_path / "caps"), "--count", "2", "--max-bytes", "300000")
+    watchdog = threading.Timer(60, proc.kill)    # a hung command fails the test instead of hanging it
+    watchdog.start()
     try:
         url = proc.stdout.readline().strip()
         assert url.startswith("http://127.0.0.1:") and "/?token=" in url
@@ -505,6 +529,8 @@ def test_phone_server_command_prints_the_url_then_one_json_line_per_capture(tmp_
         lines = [json.loads(proc.stdout.readline()) for _ in acked]
         assert proc.wait(timeout=10) == 0
     finally:
+        watchdog.cancel()
+        watchdog.join()
         if proc.poll() is None:
             proc.kill()
             proc.wait()

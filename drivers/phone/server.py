@@ -132,7 +132,24 @@ class _HTTPServer(ThreadingHTTPServer):
     def __init__(self, address, handler, phone: "PhoneServer") -> None:
         self.phone = phone
         self._slots = threading.BoundedSemaphore(phone.config.max_connections)
+        self._active: set = set()
+        self._active_lock = threading.Lock()
         super().__init__(address, handler)
+
+    def close_active(self) -> None:
+        """Shut down every open connection, so that handler threads end now (used by stop())."""
+        with self._active_lock:
+            active = list(self._active)
+        for sock in active:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def shutdown_request(self, request) -> None:
+        with self._active_lock:
+            self._active.discard(request)
+        super().shutdown_request(request)
 
     def process_request(self, request, client_address) -> None:
         if not self._slots.acquire(blocking=False):
@@ -144,6 +161,8 @@ class _HTTPServer(ThreadingHTTPServer):
                 pass
             self.shutdown_request(request)
             return
+        with self._active_lock:
+            self._active.add(request)
         super().process_request(request, client_address)
 
     def process_request_thread(self, request, client_address) -> None:
@@ -379,8 +398,9 @@ class PhoneServer:
         httpd, self._httpd = self._httpd, None
         if httpd is None:
             return
-        httpd.shutdown()
-        httpd.server_close()
+        httpd.shutdown()          # no new connections are accepted ...
+        httpd.close_active()      # ... and the open ones (a stalled upload) end at once
+        httpd.server_close()      # joins the handler threads
         if self._thread is not None:
             self._thread.join()
             self._thread = None
