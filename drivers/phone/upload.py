@@ -568,7 +568,8 @@ def validate_image(data: bytes, filename: str | None = None, content_type: str |
                    max_pixels: int = DEFAULT_MAX_PIXELS) -> ImageInfo:
     """Check that ``data`` is a real JPEG, PNG or HEIC image and that the client's claims agree.
 
-    JPEG and PNG are decoded in full with Pillow (truncated or corrupt files fail); HEIC, which
+    JPEG and PNG are decoded with Pillow (every JPEG scan is entropy-decoded, at 1/8 scale; truncated
+    or corrupt files fail); HEIC, which
     Pillow cannot decode here, is checked structurally: an ``ftyp`` box with a heic/heix/mif1 brand,
     then a well-formed chain of top-level boxes that includes ``meta``.
 
@@ -615,6 +616,8 @@ def _decode(kind: ImageKind, data: bytes, max_pixels: int) -> tuple[int, int]:
                     raise UnsupportedMediaError(
                         f"the {kind.name.upper()} is {width} x {height} pixels; the limit is "
                         f"{max_pixels} pixels")
+                if kind is JPEG:  # decode every scan, IDCT at 1/8 scale: same check, 1/64 memory
+                    im.draft(im.mode, (max(1, width // 8), max(1, height // 8)))
                 im.load()
     except UploadError:
         raise
