@@ -12,7 +12,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
-from core.atomic import TEMP_SUFFIX, atomic_write_bytes
+from core.atomic import TEMP_SUFFIX, atomic_write_bytes, fsync_dir
 from core.capture import (Capture, CaptureModality, DeviceIdentity, sha256_bytes, sha256_file,
                           utc_now)
 from core.errors import InputError, SessionError, SessionFormatError, SessionIntegrityError
@@ -36,20 +36,6 @@ __all__ = [
     "StepRecord", "StepStatus", "finger_folder_name", "format_timestamp", "parse_timestamp",
     "protocol_step", "read_session", "sample_indices", "verify_session",
 ]
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a folder's entries durable (no-op where folders cannot be opened)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------------------------
@@ -570,7 +556,7 @@ class SessionWriter:
             probe = probe.parent
         folder.mkdir(parents=True, exist_ok=True)
         for made in created:
-            _fsync_dir(made.parent)
+            fsync_dir(made.parent)
         self._synced_dirs.add(folder)
 
     def _write_file(self, rel: str, data: bytes, where: str) -> str:

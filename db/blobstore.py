@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
+from core.atomic import fsync_dir
 from db.errors import DatabaseError
 
 SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
@@ -67,19 +68,6 @@ class StoredBlob:
     path: Path
     #: False when an identical blob was already in the store (nothing was written).
     written: bool
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def check_sha256(sha256: str) -> str:
@@ -156,7 +144,7 @@ class BlobStore:
             target.parent.mkdir(exist_ok=True)
             crash_point("blob written, not renamed")
             os.replace(tmp, target)
-            _fsync_dir(target.parent)
+            fsync_dir(target.parent)
             return StoredBlob(sha, size, target, True)
         except BaseException:
             with contextlib.suppress(FileNotFoundError):
