@@ -118,8 +118,17 @@ class HidPedal(TriggerInput):
                              dev.get_serial_number_string() or None)
         except (OSError, ValueError):
             self._strings = ("unknown", "unknown", None)
-        self.debouncer.reset()
+        self.debouncer.reset(self._baseline(dev))
         self._edges.clear()
+
+    def _baseline(self, dev) -> P.PedalReport | None:
+        """The pedal's current state by GET_REPORT (None if the pedal or hidapi cannot say)."""
+        try:
+            return P.decode_report(dev.get_input_report(P.REPORT_ID, _READ_SIZE))
+        except (OSError, ValueError, AttributeError, ProtocolError) as exc:
+            log.info("%s: no current state from GET_REPORT (%s); assuming released",
+                     self._what, exc)
+            return None
 
     def _close(self) -> None:
         self._stop_flag = True

@@ -126,25 +126,8 @@ class EmulatedPedal:
             bit = 1 << P.BUTTONS.index(step.button)
             hold = int(step.param if step.param is not None else 120)
             holds.append((step.at_ms, step.at_ms + hold, bit))
-        # raw contact changes: each edge followed by bounces (opposite, then back)
-        changes: list[tuple[int, int, bool]] = []
-        for start, end, bit in holds:
-            for t0, level in ((start, True), (end, False)):
-                changes.append((t0, bit, level))
-                n = cfg.bounces if rng is None else rng.randint(0, cfg.bounces)
-                for k in range(n):
-                    changes.append((t0 + (2 * k + 1) * cfg.bounce_ms, bit, not level))
-                    changes.append((t0 + (2 * k + 2) * cfg.bounce_ms, bit, level))
-            if cfg.idle_ms > 0:
-                t = start + cfg.idle_ms
-                while t < end:
-                    changes.append((t, bit, True))  # idle repeat: state unchanged
-                    t += cfg.idle_ms
-        changes.sort(key=lambda c: c[0])
-        state = 0
-        for t, bit, level in changes:
-            state = state | bit if level else state & ~bit
-            raw.append((t, "report", state))
+        self._rng = rng
+        raw += self._reports(holds)
         raw.sort(key=lambda r: (r[0], r[1] != "report"))
         self._timeline = raw
         self._pos = 0
@@ -154,7 +137,41 @@ class EmulatedPedal:
         self._mute_until_ms = -1
         self._slow_s = 0.0
 
+    def _reports(self, holds) -> list[tuple[int, str, int]]:
+        """Raw reports of presses ``(start, end, bit)``: each edge followed by its bounces
+        (opposite level, then back), and idle repeats while held."""
+        cfg = self.config
+        changes: list[tuple[int, int, bool]] = []
+        for start, end, bit in holds:
+            for t0, level in ((start, True), (end, False)):
+                changes.append((t0, bit, level))
+                n = cfg.bounces if self._rng is None else self._rng.randint(0, cfg.bounces)
+                for k in range(n):
+                    changes.append((t0 + (2 * k + 1) * cfg.bounce_ms, bit, not level))
+                    changes.append((t0 + (2 * k + 2) * cfg.bounce_ms, bit, level))
+            if cfg.idle_ms > 0:
+                t = start + cfg.idle_ms
+                while t < end:
+                    changes.append((t, bit, True))  # idle repeat: state unchanged
+                    t += cfg.idle_ms
+        changes.sort(key=lambda c: c[0])
+        state, out = 0, []
+        for t, bit, level in changes:
+            state = state | bit if level else state & ~bit
+            out.append((t, "report", state))
+        return out
+
     # -- scripted events ----------------------------------------------------------------
+
+    def press(self, button: str = "main", hold_ms: int = 120) -> int:
+        """Press a pedal after everything scripted so far; returns the press's device time."""
+        bit = 1 << P.BUTTONS.index(button)
+        with self._lock:
+            last = self._timeline[-1][0] if self._timeline else 0
+            start = max(self._now_ms(), last) + max(1, self.config.bounce_ms * 4)
+            self._timeline += self._reports([(start, start + int(hold_ms), bit)])
+            self._wake.set()
+            return start
 
     def unplug(self) -> None:
         with self._lock:
@@ -182,6 +199,21 @@ class EmulatedPedal:
                 if self._absent_polls > self.config.unplug_polls:
                     self.replug()
             return self.present
+
+    def current(self, generation: int) -> bytes:
+        """GET_REPORT: the current state as an input report (the last change at or before now)."""
+        with self._lock:
+            if self._closed or not self.present or generation != self.generation:
+                raise OSError("get input report failed")
+            now = self._now_ms()
+            buttons = 0
+            limit = self._pos if not self.config.realtime else len(self._timeline)
+            for t, kind, param in self._timeline[:limit]:
+                if t > now:
+                    break
+                if kind == "report":
+                    buttons = int(param)
+            return P.encode_report(buttons, self._counter, now)
 
     def _now_ms(self) -> int:
         if self.config.realtime:
@@ -294,6 +326,12 @@ class EmulatedHidDevice:
             timeout_ms = 0
         data = pedal.read(self._generation, int(timeout_ms) if timeout_ms else 60_000)
         return [] if data is None else list(data[:max_length])
+
+    def get_input_report(self, report_num, max_length):
+        pedal = self._need_open()
+        if report_num != P.REPORT_ID:
+            raise OSError("get input report failed")
+        return list(pedal.current(self._generation)[:max_length])
 
     def write(self, buff):
         self._need_open()

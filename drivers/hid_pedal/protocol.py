@@ -12,7 +12,8 @@ from __future__ import annotations
 #   4  device time in milliseconds, u32 LE (wraps after 49 days)
 # The pedal sends a report on every change of the raw contacts (so bounces arrive as reports)
 # and, while a pedal is held, every ``idle`` ms (HID idle rate); debouncing uses the device
-# time, so it does not depend on when the host happens to read.
+# time, so it does not depend on when the host happens to read. GET_REPORT(Input, 0x01) answers
+# the same report with the current state: the adapter's baseline at every (re)connection.
 import struct
 from dataclasses import dataclass, field
 
@@ -94,12 +95,17 @@ class Debouncer:
         self._last_change: dict[int, int] = {}
         self._last_counter: int | None = None
 
-    def reset(self) -> None:
-        """Forget everything (after a reconnection: the pedal's clock and counter restarted)."""
-        self.state = 0
-        self._raw = 0
+    def reset(self, baseline: PedalReport | None = None) -> None:
+        """Start again (after a (re)connection) from ``baseline``, the state the pedal reported
+        when asked (HID GET_REPORT): a pedal already held then is not a new press, and the
+        bounces of an edge cut by a disconnection are not taken for presses."""
+        self.state = self._raw = baseline.buttons if baseline is not None else 0
         self._last_change.clear()
         self._last_counter = None
+        if baseline is not None:
+            for i in range(len(BUTTONS)):
+                if baseline.buttons >> i & 1:
+                    self._last_change[i] = baseline.time_ms
 
     def _settled(self, i: int, t: int) -> bool:
         last = self._last_change.get(i)
