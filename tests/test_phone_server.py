@@ -428,9 +428,10 @@ def test_adapter_is_a_phone_camera_from_the_registry(photos):
 
 
 def test_adapter_close_ends_a_wait_and_frees_the_port():
-    cam = PhoneHttpCamera("http://127.0.0.1:0")
+    cam = PhoneHttpCamera("http://")              # no address given: loopback, any free port
     cam.open()
-    port = cam.server.port
+    host, port = cam.server.address
+    assert host == "127.0.0.1" and port > 0
     errors = []
     started = threading.Event()
 
@@ -551,3 +552,16 @@ def test_phone_server_command_usage_errors(tmp_path, capsys):
         assert main(["phone-server", *args, "--out", str(tmp_path / "x")]) == 1
         out, err = capsys.readouterr()
         assert words in err and out == ""
+
+
+def test_qr_text_of_the_url():
+    from drivers.phone.server import qr_text
+
+    text = qr_text("http://127.0.0.1:8765/?token=abcdefgh")
+    try:
+        import qrcode  # noqa: F401
+    except ImportError:
+        assert text is None
+        return
+    rows = text.splitlines()
+    assert len(rows) > 10 and len(set(map(len, rows))) == 1   # a square block of characters

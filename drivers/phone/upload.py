@@ -569,9 +569,9 @@ def validate_image(data: bytes, filename: str | None = None, content_type: str |
     """Check that ``data`` is a real JPEG, PNG or HEIC image and that the client's claims agree.
 
     JPEG and PNG are decoded with Pillow (every JPEG scan is entropy-decoded, at 1/8 scale; truncated
-    or corrupt files fail); HEIC, which
-    Pillow cannot decode here, is checked structurally: an ``ftyp`` box with a heic/heix/mif1 brand,
-    then a well-formed chain of top-level boxes that includes ``meta``.
+    or corrupt files fail); HEIC, which Pillow cannot decode here, is checked structurally: an
+    ``ftyp`` box with a heic/heix/mif1 brand, then a well-formed chain of top-level boxes that
+    includes ``meta``.
 
     Raises
     ------
