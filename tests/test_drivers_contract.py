@@ -247,10 +247,10 @@ class TriggerInputContract(DeviceContract):
 
 class TestEmulatedSerialScanner(ScannerContract):
     def make_device(self):
-        return make_device("emu://scanner?seed=5&spacing_mm=0.3")
+        return make_device("emu://scanner?seed=4&spacing_mm=0.3")
 
     def test_close_from_another_thread_ends_a_capture(self):
-        dev = make_device("emu://scanner?seed=5&spacing_mm=0.3&scan_s=60")
+        dev = make_device("emu://scanner?seed=4&spacing_mm=0.3&scan_s=60")
         dev.open()
         errors = []
         started = threading.Event()
@@ -281,7 +281,7 @@ class TestRecordingTapScanner(ScannerContract):
         self._dir = Path(tempfile.mkdtemp(prefix="fpstation-tap-"))
         writer = SessionWriter(self._dir / "s", session_id="s1", station_id="t",
                                software_version="test", operator="op", subject_pseudonym="p")
-        dev, self.recorder = record(make_device("emu://scanner?seed=5&spacing_mm=0.3"), writer)
+        dev, self.recorder = record(make_device("emu://scanner?seed=4&spacing_mm=0.3"), writer)
         self._steps = iter([(2, "scan-left"), (2, "scan-right"), (3, "scan-left")])
         return dev
 

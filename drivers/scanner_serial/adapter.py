@@ -50,16 +50,27 @@ class SerialLink:
     """
 
     def __init__(self, port: serial.Serial, *, response_timeout: float, resends: int,
-                 cancelled: threading.Event):
+                 cancelled: threading.Event, baud: int = 921600):
         self.port = port
         self.response_timeout = response_timeout
+        self.baud = baud
         self.resends = resends
         self.cancelled = cancelled
         self.decoder = P.FrameDecoder()
         self.seq = 0
         self.stats = {"requests": 0, "resends": 0, "stale": 0, "bad_frames": 0}
 
-    def request(self, mtype: P.MsgType, payload: bytes, deadline: float) -> P.Frame:
+    def wire_time(self, nbytes: int) -> float:
+        """Seconds ``nbytes`` take on the line (10 bits a byte at the configured baud)."""
+        return nbytes * 10.0 / self.baud
+
+    def request(self, mtype: P.MsgType, payload: bytes, deadline: float, *,
+                expect_bytes: int = 256) -> P.Frame:
+        """Send a request and return its answer; ``expect_bytes`` sizes the wait for a large one.
+
+        Each attempt waits ``response_timeout`` plus the wire time of the request and of the
+        expected answer, so a chunk on a slow line is not mistaken for no answer.
+        """
         self.seq = (self.seq + 1) & 0xFF
         seq = self.seq
         frame = P.encode_frame(mtype, seq, payload)
@@ -77,8 +88,9 @@ class SerialLink:
                 self.port.reset_input_buffer()
             attempts += 1
             self.port.write(frame)
+            wait = self.response_timeout + self.wire_time(len(frame) + expect_bytes)
             try:
-                resp = self._read(seq, min(deadline, now + self.response_timeout))
+                resp = self._read(seq, min(deadline, now + wait))
             except ProtocolError as exc:
                 self.stats["bad_frames"] += 1
                 last = exc
@@ -183,7 +195,8 @@ class SerialScanner(Scanner3D):
             raise self._translate_open(error)
         self._port.reset_input_buffer()
         self._link = SerialLink(self._port, response_timeout=self.settings["response_timeout"],
-                                resends=self.settings["resends"], cancelled=self._cancel)
+                                resends=self.settings["resends"], cancelled=self._cancel,
+                                baud=self.settings["baud"])
         deadline = time.monotonic() + max(2.0, 4 * self.settings["response_timeout"])
         self._ident = P.Identity.decode(self._link.request(P.MsgType.IDENTIFY, b"",
                                                            deadline).payload)
@@ -283,7 +296,7 @@ class SerialScanner(Scanner3D):
         parts = []
         for index in range(st.chunks):
             resp = link.request(P.MsgType.GET_CHUNK, P.encode_chunk_request(scan_id, index),
-                                deadline)
+                                deadline, expect_bytes=st.chunk_size + 32)
             sid, idx, data = P.decode_chunk(resp.payload)
             expect = min(st.chunk_size, st.size - index * st.chunk_size)
             if (sid, idx) != (scan_id, index) or len(data) != expect:

@@ -452,7 +452,7 @@ def from_url(url: DeviceURL, **kwargs):
     from drivers.scanner_serial.adapter import ADAPTER_OPTIONS, EmulatedSerialScanner
 
     own = {o.name for o in EMU_OPTIONS}
-    adapter_opts = [o for o in ADAPTER_OPTIONS if o.name not in ("baud",)]
+    adapter_opts = list(ADAPTER_OPTIONS)
     values = url.options(list(EMU_OPTIONS) + adapter_opts)
     try:
         faults = parse_faults(values["faults"])
