@@ -5,6 +5,8 @@ The session is exactly what the device recorder writes (docs/formats/session.md)
 from __future__ import annotations
 
 import json
+import os
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
@@ -158,10 +160,13 @@ def record_phantom(finger, folder: str | Path, *, profile_name: str = "full",
                                quality={"width_px": float(photo.rgb.shape[1]),
                                         "height_px": float(photo.rgb.shape[0])})
         t0 = started + timedelta(seconds=STEP_OFFSETS_S["contact-roll"])
+        # PNG encoding releases the GIL: encode the frames on every core, write them in order
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+            pngs = list(pool.map(lambda f: encode_image(f, "png", ppi=contact.ppi), contact.frames))
         with writer.batch():
-            for i, frame in enumerate(contact.frames):
+            for i, png in enumerate(pngs):
                 writer.add_capture(
-                    position, "contact-roll", encode_image(frame, "png", ppi=contact.ppi),
+                    position, "contact-roll", png,
                     device=devices["contact-sensor"], frame_index=i, sampled=i in sampled,
                     timestamp=t0 + timedelta(seconds=ROLL_DURATION_S * i / max(n_frames - 1, 1)),
                     quality={"contact_area_mm2": float(contact.area_mm2[i])})
