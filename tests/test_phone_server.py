@@ -34,6 +34,19 @@ REPO = Path(__file__).resolve().parents[1]
 FUZZ = os.environ.get("FPSTATION_FUZZ") == "1"
 
 
+@pytest.fixture(autouse=True)
+def no_leaked_fds():
+    """Fail a test that leaves sockets or files open (like tests/test_drivers_contract.py)."""
+    if not Path("/proc/self/fd").is_dir():
+        yield
+        return
+    before = set(os.listdir("/proc/self/fd"))
+    yield
+    leaked = {fd for fd in set(os.listdir("/proc/self/fd")) - before
+              if os.path.exists(f"/proc/self/fd/{fd}")}
+    assert not leaked, f"test leaked file descriptors: {[os.readlink(f'/proc/self/fd/{fd}') for fd in leaked]}"
+
+
 @pytest.fixture(scope="module")
 def photos() -> list[bytes]:
     return phantom_photos(seed=4)
