@@ -344,14 +344,20 @@ class UsbContactSensor(ContactSensor):
             while len(frames) < n_frames:
                 frame = self._next_frame(deadline, time.monotonic)
                 frames.append(self._contact_frame(frame, len(frames)))
-        finally:
-            if self._dev is not None:
+        except BaseException:
+            # the error in flight is what counts; the stream is stopped at the next open anyway
+            if self._dev is not None and not self._stop_flag:
                 try:
                     self._stop(ms=200)  # short: after a timeout the sensor may still be mute
                 except usb.core.USBError as exc:
-                    if exc.errno in (errno.ENODEV, errno.ENOENT):
-                        raise
                     log.info("%s: stopping the stream failed: %s", self._what, exc)
+            raise
+        try:
+            self._stop()
+        except usb.core.USBError as exc:
+            if exc.errno in (errno.ENODEV, errno.ENOENT):
+                raise  # gone: the frames are here, but the caller must know the sensor is lost
+            log.info("%s: stopping the stream failed: %s", self._what, exc)
         meta = {k: self._events[k] - before[k] for k in self._events}
         meta["sequences"] = [f.header["sequence"] for f in frames]
         ident = self.describe()
