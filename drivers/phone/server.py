@@ -134,7 +134,35 @@ class _HTTPServer(ThreadingHTTPServer):
         self._slots = threading.BoundedSemaphore(phone.config.max_connections)
         self._active: set = set()
         self._active_lock = threading.Lock()
+        self._lingering: list = []      # (socket, close-by time) of refused connections
         super().__init__(address, handler)
+
+    def service_actions(self) -> None:
+        """Serve-loop housekeeping: drain refused connections, close them at EOF or after a while."""
+        super().service_actions()
+        keep = []
+        for sock, until in self._lingering:
+            done = time.monotonic() > until
+            try:
+                for _ in range(8):
+                    if not sock.recv(65536):
+                        done = True
+                        break
+            except BlockingIOError:
+                pass
+            except OSError:
+                done = True
+            if done:
+                sock.close()
+            else:
+                keep.append((sock, until))
+        self._lingering = keep
+
+    def server_close(self) -> None:
+        super().server_close()
+        for sock, _ in self._lingering:
+            sock.close()
+        self._lingering = []
 
     def close_active(self) -> None:
         """Shut down every open connection, so that handler threads end now (used by stop())."""
@@ -157,9 +185,14 @@ class _HTTPServer(ThreadingHTTPServer):
             try:
                 request.sendall(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\n"
                                 b"Retry-After: 2\r\nConnection: close\r\n\r\n")
+                request.shutdown(socket.SHUT_WR)
+                request.setblocking(False)
             except OSError:
-                pass
-            self.shutdown_request(request)
+                request.close()
+                return
+            # closed later by service_actions, after the client's request was drained: closing
+            # now with its bytes unread would reset the connection and could lose the 503
+            self._lingering.append((request, time.monotonic() + LINGER_SECONDS))
             return
         with self._active_lock:
             self._active.add(request)
@@ -192,7 +225,12 @@ class _Handler(BaseHTTPRequestHandler):
         # Request-line errors raised by BaseHTTPRequestHandler itself (400, 414, 431, 501).
         self.server.phone._note_rejection(code, "http", self.client_address[0], message or "")
         self.close_connection = True
-        super().send_error(code, message, explain)
+        try:
+            super().send_error(code, message, explain)
+            self.wfile.flush()
+        except OSError:
+            return
+        self._linger()              # the rest of a garbled request stays unread: drain, then close
 
     # -- routing
     def _authorised(self) -> bool:
