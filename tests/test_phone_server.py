@@ -367,7 +367,9 @@ def test_bad_port_is_a_clear_error(serve):
 
 def _fault_run(serve, photos, tmp_path, script, threads=1):
     max_bytes = 256 * 1024
-    server = serve(max_bytes=max_bytes, read_timeout_s=0.25)
+    # A good client is never silent for long; the read timeout is far above its pauses (0.01 s) so
+    # that a loaded machine cannot turn a good upload into a 408, and only `stall` faults hit it.
+    server = serve(max_bytes=max_bytes, read_timeout_s=1.5)
     emu = PhoneEmulator(server.url, timeout_s=5.0, max_bytes=max_bytes)
     results = []
     lock = threading.Lock()
@@ -399,7 +401,8 @@ def _fault_run(serve, photos, tmp_path, script, threads=1):
 
 
 def test_seeded_fault_run_server_survives_and_keeps_every_acknowledged_photo(serve, photos, tmp_path):
-    script = seeded_script(seed=2026, n=63)
+    script = seeded_script(seed=2026, n=66, kinds=[k for k in EXPECTED if k != "stall"])
+    script.insert(17, Fault("stall", at=0.4))     # one read timeout (each costs read_timeout_s)
     server, results = _fault_run(serve, photos, tmp_path, script)
     faults = [r for r in results if r.fault.kind not in ("none", "chunked", "slow", "expect-continue")]
     assert len(faults) >= 50

@@ -249,8 +249,11 @@ class _Handler(BaseHTTPRequestHandler):
         return True
 
     def handle_expect_100(self) -> bool:
-        if self.command != "POST" or not self._authorised():
-            return self.command != "POST"
+        if self.command != "POST":
+            return True             # the final answer follows; no body is expected
+        self._body_unread = True    # a client may send its body anyway after a refusal
+        if not self._authorised():
+            return False
         try:
             declared_length(self.headers.get("Content-Length"), self.headers.get("Transfer-Encoding"),
                             self.server.phone.config.max_bytes)
