@@ -29,9 +29,8 @@ from drivers.registry import make_device
 from drivers.supervise import Backoff, Supervisor
 from drivers.usb_sensor import protocol as P
 from drivers.usb_sensor.adapter import UsbContactSensor, detect
-from drivers.usb_sensor.emulator import (PID, VID, EmulatorConfig, Fault, FtirEmulator, from_url,
-                                         parse_faults, phantom_frames, ramp_frames,
-                                         random_faults)
+from drivers.usb_sensor.emulator import (PID, VID, FtirEmulator, from_url, parse_faults,
+                                         phantom_frames, ramp_frames, random_faults)
 
 from test_drivers_contract import ContactSensorContract, no_leaked_fds  # noqa: F401,E402
 
@@ -322,7 +321,7 @@ def test_no_answer_longer_than_timeout_raises_timeout():
         with pytest.raises(DeviceTimeoutError, match="no complete frame|did not finish"):
             s.capture_sequence(5, timeout=0.3)
         assert s.state == DeviceState.READY
-        s.emulator._mute_until = 0.0  # the sensor answers again
+        s.emulator.mute(0)  # the sensor answers again
         assert len(s.capture_sequence(3, timeout=5)) == 3
 
 
@@ -380,7 +379,7 @@ def test_close_from_another_thread_ends_a_wait():
     s = small_sensor()
     s.open()
     s.read_frame(timeout=5)  # streaming
-    s.emulator._mute_until = float("inf")  # then it never answers
+    s.emulator.mute(float("inf"))  # then it never answers
     outcome = []
     started = threading.Event()
 

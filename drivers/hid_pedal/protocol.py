@@ -15,7 +15,7 @@ from __future__ import annotations
 # time, so it does not depend on when the host happens to read. GET_REPORT(Input, 0x01) answers
 # the same report with the current state: the adapter's baseline at every (re)connection.
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from drivers.errors import ProtocolError
 

@@ -119,9 +119,13 @@ def random_faults(n: int, *, seed: int = 0, span: int = 120,
     return sorted(out, key=lambda f: f.at)
 
 
-@lru_cache(maxsize=4)
 def phantom_frames(seed: int = 0, kind: str = "index") -> np.ndarray:
     """The (F, 640, 640) uint8 rolling sequence of a small-profile phantom (cached, read-only)."""
+    return _phantom_frames(int(seed), str(getattr(kind, "value", kind)))
+
+
+@lru_cache(maxsize=4)
+def _phantom_frames(seed: int, kind: str) -> np.ndarray:
     from core.phantom.simulate import SMALL, simulate_finger
     frames = np.ascontiguousarray(simulate_finger(seed, kind, SMALL).contact.frames, np.uint8)
     frames.setflags(write=False)
@@ -283,6 +287,13 @@ class FtirEmulator(usb.backend.IBackend):
                 self._mute_until = 0.0
                 self.exposure_us = self.config.exposure_us
                 self.log.append(f"replug (generation {self.generation})")
+
+    def mute(self, seconds: float) -> None:
+        """Answer no transfer for ``seconds`` from now (``float("inf")``: never; 0: answer again)."""
+        with self._lock:
+            self._mute_until = self.clock() + seconds if seconds > 0 else 0.0
+            self.log.append(f"mute {seconds:g} s" if seconds > 0 else "unmute")
+        self._wake.set()
 
     def shutdown(self) -> None:
         """End every wait at once (used when a test or the station tears down)."""
