@@ -16,7 +16,8 @@ from core.io.pointcloud_io import parse_point_cloud
 from drivers.base import (ContactFrame, ContactSensor, Device, DeviceState, PhoneCamera,
                           PhotoResult, RetryResult, Scanner3D, ScanResult, SequenceResult,
                           TriggerEvent, TriggerInput)
-from drivers.errors import DeviceStateError, DeviceTimeoutError, DriverError
+from drivers.errors import (DeviceStateError, DeviceTimeoutError, DeviceUnavailableError,
+                            DriverError)
 from drivers.registry import make_device
 
 REPO = Path(__file__).resolve().parents[1]
@@ -309,6 +310,46 @@ class TestFolderScanner(ScannerContract):
 
     def cleanup(self):
         shutil.rmtree(self._dir, ignore_errors=True)
+
+    def test_a_file_is_imported_only_when_complete(self, opened):
+        data = (FIXTURE / "fingers" / "02-right-index" / "scan-left.ply").read_bytes()
+        path = self._dir / "late.ply"
+        path.write_bytes(data[:len(data) // 2])        # the vendor software is still writing
+        with pytest.raises(DeviceTimeoutError, match="no new complete"):
+            opened.capture(0.3)
+        with open(path, "ab") as fh:
+            fh.write(data[len(data) // 2:])
+        result = opened.capture(self.timeout)
+        assert result.data == data and result.meta["source_file"] == "late.ply"
+
+    def test_stl_is_converted_and_existing_files_are_skipped_or_imported(self, device):
+        (self._dir / "old.ply").write_bytes(
+            (FIXTURE / "fingers" / "02-right-index" / "scan-right.ply").read_bytes())
+        device.open()
+        stl = "solid t\n" + "".join(
+            f"facet normal 0 0 1\nouter loop\nvertex {i} 0 0\nvertex {i} 1 0\n"
+            f"vertex {i} 0 1\nendloop\nendfacet\n" for i in range(5)) + "endsolid t\n"
+        (self._dir / "new.stl").write_text(stl)
+        result = device.capture(self.timeout)
+        assert result.meta["source_file"] == "new.stl"
+        assert result.meta["source_format"] == "stl" and result.data.startswith(b"ply")
+        assert len(parse_point_cloud(result.data, "ply").points) == result.meta["points"]
+        other = make_device(f"folder://{self._dir}?existing=import&settle_s=0&poll_s=0.01")
+        with other:
+            names = {other.capture(self.timeout).meta["source_file"] for _ in range(2)}
+        assert names == {"old.ply", "new.stl"}
+
+    def test_an_unreadable_export_is_refused_and_the_next_one_imported(self, tmp_path):
+        from drivers.folder_adapter import ExportFileError
+        with make_device(f"folder://{tmp_path}?settle_s=0&give_up_s=0&poll_s=0.01") as dev:
+            (tmp_path / "a-broken.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 9\n")
+            with pytest.raises(ExportFileError, match="a-broken.ply"):
+                dev.capture(self.timeout)
+            shutil.copyfile(FIXTURE / "fingers" / "02-right-index" / "scan-left.ply",
+                            tmp_path / "b.ply")
+            assert dev.capture(self.timeout).meta["source_file"] == "b.ply"
+        with pytest.raises(DeviceUnavailableError, match="does not exist"):
+            make_device(f"folder://{tmp_path}/absent").open()
 
 
 class TestReplayScanner(ScannerContract):
