@@ -9,6 +9,7 @@ from __future__ import annotations
 #   serial=TEXT       the sensor's serial number (needed when several are plugged in)
 #   exposure_us=INT   exposure set at open (default 2000; 50..100000)
 #   transfer_ms=INT   timeout of one bulk-in transfer (default 200); a longer call loops
+#   control_ms=INT    timeout of one vendor control request (default 1000)
 #   interface=INT     interface number (default 0)
 #   timeout=FLOAT     default call timeout, seconds (default 10)
 #   max_dropped=INT   a sequence that lost more frames returns a RetryResult (default: never)
@@ -45,6 +46,7 @@ OPTIONS = (
     Option("serial", str, None, help="serial number of the sensor"),
     Option("exposure_us", int, 2000, minimum=P.EXPOSURE_MIN_US, maximum=P.EXPOSURE_MAX_US),
     Option("transfer_ms", int, 200, minimum=1, maximum=60_000),
+    Option("control_ms", int, 1000, minimum=1, maximum=60_000),
     Option("interface", int, 0, minimum=0, maximum=255),
     Option("timeout", float, 10.0, minimum=0.001),
     Option("max_dropped", int, -1, minimum=-1),
@@ -52,7 +54,6 @@ OPTIONS = (
 
 _VENDOR_IN = usb.util.CTRL_IN | usb.util.CTRL_TYPE_VENDOR | usb.util.CTRL_RECIPIENT_DEVICE
 _VENDOR_OUT = usb.util.CTRL_OUT | usb.util.CTRL_TYPE_VENDOR | usb.util.CTRL_RECIPIENT_DEVICE
-_CTRL_MS = 1000
 
 
 def _default_backend():
@@ -89,6 +90,7 @@ class UsbContactSensor(ContactSensor):
         self.serial = opts["serial"]
         self.exposure_us = opts["exposure_us"]
         self.transfer_ms = opts["transfer_ms"]
+        self.control_ms = opts["control_ms"]
         self.interface = opts["interface"]
         self.max_dropped = opts["max_dropped"]
         self._backend = backend
@@ -238,9 +240,10 @@ class UsbContactSensor(ContactSensor):
 
     # -- transfers ----------------------------------------------------------------------
 
-    def _ctrl(self, rtype: int, request: int, data_or_length, ms: int = _CTRL_MS):
+    def _ctrl(self, rtype: int, request: int, data_or_length, ms: int | None = None):
         """A vendor request. Every request of this protocol is idempotent, so a STALLed one is
         sent once more (a stall clears at the next SETUP packet)."""
+        ms = self.control_ms if ms is None else ms
         try:
             return self._dev.ctrl_transfer(rtype, request, 0, 0, data_or_length, ms)
         except usb.core.USBError as exc:
@@ -249,7 +252,7 @@ class UsbContactSensor(ContactSensor):
             log.info("%s: request %#x stalled; repeating it once", self._what, request)
             return self._dev.ctrl_transfer(rtype, request, 0, 0, data_or_length, ms)
 
-    def _ctrl_out(self, request: int, data: bytes | None = None, ms: int = _CTRL_MS) -> None:
+    def _ctrl_out(self, request: int, data: bytes | None = None, ms: int | None = None) -> None:
         self._ctrl(_VENDOR_OUT, request, data, ms)
 
     def _ctrl_in(self, request: int, length: int) -> bytes:
@@ -273,7 +276,7 @@ class UsbContactSensor(ContactSensor):
                 except usb.core.USBError as exc:
                     log.info("%s: stopping the stream failed: %s", self._what, exc)
 
-    def _stop(self, ms: int = _CTRL_MS) -> None:
+    def _stop(self, ms: int | None = None) -> None:
         if self._streaming:
             self._streaming = False
             self._ctrl_out(P.REQ_STOP, ms=ms)
@@ -318,7 +321,7 @@ class UsbContactSensor(ContactSensor):
 
     def _ping(self, timeout: float) -> None:
         """GET_STATUS: a cheap request that fails with ENODEV when the sensor is gone."""
-        ms = max(1, min(_CTRL_MS, int(timeout * 1000)))
+        ms = max(1, min(self.control_ms, int(timeout * 1000)))
         with self._io:
             if self._stop_flag or self._dev is None:
                 raise DeviceStateError(f"{self._what}: closed")
@@ -348,7 +351,8 @@ class UsbContactSensor(ContactSensor):
             # the error in flight is what counts; the stream is stopped at the next open anyway
             if self._dev is not None and not self._stop_flag:
                 try:
-                    self._stop(ms=200)  # short: after a timeout the sensor may still be mute
+                    # short: after a timeout the sensor may still be mute
+                    self._stop(ms=min(200, self.control_ms))
                 except usb.core.USBError as exc:
                     log.info("%s: stopping the stream failed: %s", self._what, exc)
             raise
