@@ -256,6 +256,13 @@ def test_close_from_another_thread_ends_a_wait():
     assert not t.is_alive() and isinstance(outcome[0], DeviceStateError)
 
 
+def test_real_hidapi_without_the_pedal_is_unavailable():
+    """The default transport (the hid module): no pedal here, a typed error."""
+    with pytest.raises(DeviceUnavailableError):
+        HidPedal("hid://1209:7f02?serial=none").open()
+    assert isinstance(detect(), list)
+
+
 def test_detect_lists_the_emulated_pedal():
     found = detect(hidapi=EmulatedHidApi())
     assert [d.url for d in found] == ["hid://1209:7f02?serial=EMU-PEDAL-0"]

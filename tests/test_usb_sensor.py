@@ -362,7 +362,7 @@ def test_open_errors_are_typed_with_hints():
 @pytest.mark.parametrize("code, cls", [
     (errno.ETIMEDOUT, DeviceTimeoutError), (errno.EACCES, DevicePermissionError),
     (errno.ENODEV, DeviceDisconnectedError), (errno.EIO, DeviceDisconnectedError),
-    (errno.EPIPE, ProtocolError)])
+    (errno.EPIPE, ProtocolError), (errno.EOVERFLOW, ProtocolError)])
 def test_usb_error_translation(code, cls):
     s = UsbContactSensor("usb://1209:7f01", backend=FtirEmulator(SMALL))
     exc = (usb.core.USBTimeoutError if code == errno.ETIMEDOUT else usb.core.USBError)(
@@ -400,6 +400,24 @@ def test_close_from_another_thread_ends_a_wait():
     assert not t.is_alive()
     assert isinstance(outcome[0], DeviceStateError)
     assert s.state == DeviceState.CLOSED
+
+
+@pytest.fixture(scope="module")
+def libusb_context():
+    """libusb's context (its eventfd, timerfd, netlink socket) is a process-wide singleton that
+    pyusb keeps: made once here, before the per-test descriptor snapshot."""
+    from drivers.usb_sensor.adapter import _default_backend
+    try:
+        return _default_backend()
+    except Exception:  # noqa: BLE001 - no libusb at all: the test checks that case too
+        return None
+
+
+def test_real_libusb_without_the_sensor_is_unavailable(libusb_context):
+    """The default backend (libusb through libusb-package): no sensor here, a typed error."""
+    with pytest.raises(DeviceUnavailableError):
+        UsbContactSensor("usb://1209:7f01?serial=none").open()
+    assert isinstance(detect(), list)
 
 
 def test_detect_lists_the_emulated_sensor():

@@ -128,6 +128,9 @@ class UsbContactSensor(ContactSensor):
             if code == errno.EPIPE:
                 return ProtocolError(f"{self._what}: the sensor refused a request (STALL); "
                                      "unplug and replug it if this repeats")
+            if code == errno.EOVERFLOW:
+                return ProtocolError(f"{self._what}: the sensor sent more than a frame in one "
+                                     "transfer; check its firmware version")
             if code in (errno.ENODEV, errno.ENOENT, errno.EIO, errno.ESHUTDOWN, None) \
                     and not opening:
                 return DeviceDisconnectedError(f"{self._what}: the sensor was disconnected "
@@ -197,7 +200,8 @@ class UsbContactSensor(ContactSensor):
         self._reasm = P.Reassembler(expected_size=(self._ident.width, self._ident.height))
         self._frames.clear()
         self._streaming = False
-        size = P.HEADER_SIZE + self._ident.width * self._ident.height
+        # room for two frames: a transfer with garbage before its frame must not overflow
+        size = 2 * (P.HEADER_SIZE + self._ident.width * self._ident.height)
         self._buf = array.array("B", bytes(-(-size // 512) * 512))
 
     def _close(self) -> None:
