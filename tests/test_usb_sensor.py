@@ -491,6 +491,26 @@ def test_seeded_random_faults_across_a_sequence(tmp_path):
     assert stats["dropped"] > 0 and stats["corrupt"] > 0
 
 
+def test_recording_tap_writes_a_faulty_sequence(tmp_path):
+    """drivers.record around the USB sensor: what capture_sequence returns is on disk, hashed."""
+    from drivers.record import record
+    writer = SessionWriter(tmp_path / "s", session_id="tap", station_id="test",
+                           software_version="test", operator="pytest", subject_pseudonym="p")
+    with writer:
+        sensor, recorder = record(small_sensor("garbage@1,crc@3,truncate@5,drop@8"), writer)
+        recorder.set_target(2, "contact-roll")
+        with sensor:
+            result = sensor.capture_sequence(16, timeout=10)
+    assert len(result.frames) == 16 and result.meta["dropped"] == 3
+    session = read_session(tmp_path / "s", verify=True)
+    caps = session.captures(2, "contact-roll")
+    assert len(caps) == 16 and len(session.sampled_frames(2)) == 8
+    for cap, frame in zip(caps, result.frames):
+        assert np.array_equal(ContactFrame(0, data=session.path_of(cap).read_bytes()).array(),
+                              frame.image)
+        assert cap.meta["sequence"] == frame.header["sequence"]
+
+
 def test_contact_emulator_default_is_the_phantom_at_500_ppi():
     s = from_url("emu://contact?period_ms=0")
     with s:
