@@ -5,6 +5,7 @@ URL (through the registry, the real pyserial adapter on the emulator's tty)::
     emu://scanner?seed=3&faults=crc@4,unplug@9:0.3&random_faults=50&fault_span=400
                  &spacing_mm=0.2&kind=index&scan_s=0.02&slow_s=0.5&down_s=0.3
                  &response_timeout=0.2&resends=10&chunk_size=65536&timeout=10&retries=0
+                 &serial=SL-123   (the emulator reports this serial; the adapter expects it)
 
 Faults are data: ``kind@N[:param]``, N counting the requests the emulator receives (1-based):
 ``no-answer`` (drop the response), ``slow`` (answer after ``param`` or ``slow_s`` seconds),
@@ -162,6 +163,7 @@ class ScannerEmulator:
         self.fired: list[Fault] = []
         self.served: dict[int, str] = {}          # scan id -> sha256 of the PLY served
         self.unplugs = 0
+        self._sha_cache: dict[int, tuple[bytes, str]] = {}
 
     # -- life cycle ----------------------------------------------------------------------
 
@@ -381,6 +383,7 @@ class ScannerEmulator:
             scans = self.scans()
             data = scans[(scan_id - 1) % len(scans)]
             self._scan = {"id": scan_id, "state": "scanning", "data": data,
+                          "sha256": self._sha(data), "points": _ply_points(data),
                           "ready_at": time.monotonic() + self.scan_s,
                           "retry": scan_id in self._retry_scans,
                           "chunk_size": self.config.chunk_size}
@@ -395,7 +398,7 @@ class ScannerEmulator:
             n = -(-len(scan["data"]) // cs)
             if not 0 <= index < n:
                 raise P.NakError("bad-chunk", f"chunk {index} out of 0..{n - 1}")
-            self.served[scan_id] = sha256_bytes(scan["data"])
+            self.served[scan_id] = scan["sha256"]
             return P.MsgType.CHUNK, P.encode_chunk(scan_id, index,
                                                    scan["data"][index * cs:(index + 1) * cs])
         if t == P.MsgType.RELEASE:
@@ -404,6 +407,14 @@ class ScannerEmulator:
                 self._scan = None
             return P.MsgType.RELEASED, P.encode_scan_ref(scan_id)
         raise P.NakError("bad-request", f"{t.name} is not a request")
+
+    def _sha(self, data: bytes) -> str:
+        """sha256 of a served payload, computed once per payload (scans repeat)."""
+        key = id(data)
+        cached = self._sha_cache.get(key)
+        if cached is None or cached[0] is not data:
+            cached = self._sha_cache[key] = (data, sha256_bytes(data))
+        return cached[1]
 
     def _ready_scan(self, scan_id: int) -> dict:
         self._status()
@@ -427,8 +438,8 @@ class ScannerEmulator:
             return P.Status("scanning", scan_id=scan["id"])
         data, cs = scan["data"], scan["chunk_size"]
         return P.Status("ready", scan_id=scan["id"], size=len(data), chunk_size=cs,
-                        chunks=-(-len(data) // cs), sha256=sha256_bytes(data),
-                        points=_ply_points(data),
+                        chunks=-(-len(data) // cs), sha256=scan["sha256"],
+                        points=scan["points"],
                         meta={"exposure_ms": self.config.exposure_ms, "mode": self.config.mode})
 
 
@@ -463,6 +474,6 @@ def from_url(url: DeviceURL, **kwargs):
     emulator = ScannerEmulator(seed=values["seed"], kind=values["kind"],
                                spacing_mm=values["spacing_mm"], faults=faults,
                                scan_s=values["scan_s"], slow_s=values["slow_s"],
-                               down_s=values["down_s"])
+                               down_s=values["down_s"], serial=values["serial"])
     settings = {k: v for k, v in values.items() if k not in own}
     return EmulatedSerialScanner(emulator, url=url.raw, settings=settings, **kwargs)

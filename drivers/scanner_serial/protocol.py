@@ -22,9 +22,9 @@ TRAILER_SIZE = 4                     # payload CRC32 (u32 LE)
 #: Largest payload a frame may carry (a chunk of up to 1 MiB - 8 plus its 8-byte chunk header).
 MAX_PAYLOAD = 1 << 20
 CHUNK_HEADER = struct.Struct("<II")  # scan id, chunk index
-#: 256 KiB: a request/response round trip through a pty costs ~10 ms whatever its size, so
-#: large chunks keep a 6 MB scan well under a second; a corrupted chunk costs one resend.
-DEFAULT_CHUNK_SIZE = 256 * 1024
+#: 64 KiB: 0.7 s on a 921600-baud line, so a corrupted chunk costs little to resend, and few
+#: enough round trips (92 for a 6 MB scan) that latency does not matter.
+DEFAULT_CHUNK_SIZE = 64 * 1024
 MAX_CHUNK_SIZE = MAX_PAYLOAD - CHUNK_HEADER.size
 PROTOCOL_VERSION = 1
 
