@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--points", type=int, default=500_000)
     p.add_argument("--repeat", type=int, default=5)
-    p.add_argument("--chunk", type=int, nargs="+", default=[65536, DEFAULT_CHUNK_SIZE])
+    p.add_argument("--chunk", type=int, nargs="+",
+                   default=sorted({16384, DEFAULT_CHUNK_SIZE, 262144}))
     p.add_argument("--faults", default="", help="emulator faults, e.g. corrupt@10,no-answer@20")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
