@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -211,7 +212,8 @@ class TriggerEvent:
 
 # ------------------------------------------------------------------------------ Device
 
-def _check_timeout(timeout: float | None, default: float) -> float:
+def check_timeout(timeout: float | None, default: float) -> float:
+    """``timeout`` as positive finite seconds (``default`` for None); ValueError otherwise."""
     if timeout is None:
         return default
     try:
@@ -247,7 +249,7 @@ class Device(ABC):
 
     def __init__(self, url: str = "", *, timeout: float = DEFAULT_TIMEOUT_S, retries: int = 0):
         self.url = url
-        self.default_timeout = _check_timeout(timeout, DEFAULT_TIMEOUT_S)
+        self.default_timeout = check_timeout(timeout, DEFAULT_TIMEOUT_S)
         if int(retries) < 0:
             raise ValueError(f"retries must be >= 0, got {retries!r}")
         self.retries = int(retries)
@@ -416,9 +418,7 @@ class Device(ABC):
         :class:`DeviceTimeoutError`). A :class:`ProtocolError` is retried ``self.retries`` times
         while time remains; a :class:`DeviceDisconnectedError` moves the device to LOST.
         """
-        import time
-
-        budget = _check_timeout(timeout, self.default_timeout)
+        budget = check_timeout(timeout, self.default_timeout)
         with self._call_lock:
             state = self._state
             name = self.url or self.kind

@@ -15,10 +15,9 @@ from core.capture import DeviceIdentity
 from core.errors import SessionError
 from core.finger import FingerPosition
 from core.session import SAMPLED_FRAME_COUNT, SessionCapture, SessionWriter, sample_indices
-from drivers.base import (ContactFrame, ContactSensor, Device, DeviceEvent,
-                          DeviceState, PhoneCamera, PhotoResult, RetryResult, Scanner3D,
-                          ScanResult, SequenceResult, TriggerEvent, TriggerInput)
-from drivers.base import _check_timeout
+from drivers.base import (ContactFrame, ContactSensor, Device, DeviceEvent, DeviceState,
+                          PhoneCamera, PhotoResult, RetryResult, Scanner3D, ScanResult,
+                          SequenceResult, TriggerEvent, TriggerInput, check_timeout)
 from drivers.errors import DeviceStateError
 
 
@@ -151,7 +150,7 @@ class _Tap:
 
 class RecordingScanner3D(_Tap, Scanner3D):
     def capture(self, timeout: float | None = None) -> ScanResult | RetryResult:
-        _check_timeout(timeout, 1.0)
+        check_timeout(timeout, 1.0)
         target = self.recorder.current("capture")
         result = self.inner.capture(timeout)
         if isinstance(result, RetryResult):
@@ -168,7 +167,7 @@ class RecordingScanner3D(_Tap, Scanner3D):
 class RecordingContactSensor(_Tap, ContactSensor):
     def capture_sequence(self, n_frames: int,
                          timeout: float | None = None) -> SequenceResult | RetryResult:
-        _check_timeout(timeout, 1.0)
+        check_timeout(timeout, 1.0)
         target = self.recorder.current("capture_sequence")
         result = self.inner.capture_sequence(n_frames, timeout)
         if isinstance(result, RetryResult):
@@ -203,7 +202,7 @@ class RecordingContactSensor(_Tap, ContactSensor):
 
 class RecordingPhoneCamera(_Tap, PhoneCamera):
     def wait_photo(self, timeout: float | None = None) -> PhotoResult | RetryResult:
-        _check_timeout(timeout, 1.0)
+        check_timeout(timeout, 1.0)
         target = self.recorder.current("wait_photo")
         result = self.inner.wait_photo(timeout)
         if isinstance(result, RetryResult):
