@@ -326,3 +326,34 @@ def test_random_fault_run_keeps_every_acknowledged_capture(tmp_path):
         cap = session.capture(cap_id)
         assert cap.sha256 == served_sha == sha256_file(session.path_of(cap))
     assert device.state == DeviceState.CLOSED
+
+
+def test_health_check_notices_an_idle_unplug_and_a_swapped_scanner_is_refused():
+    import threading
+    dev = make_device(f"emu://scanner?seed=4&{FAST}")
+    names = []
+    restored = threading.Event()
+    attempts = []
+
+    def on_event(e):
+        names.append(e.name)
+        if e.name == "restored":
+            restored.set()
+    dev.subscribe(on_event)
+    swapped = threading.Event()
+
+    def on_attempt(n, delay, err):
+        attempts.append(err)
+        if err is not None and "expected serial EMU-SL-0004" in str(err):
+            swapped.set()
+    with Supervisor(dev, backoff=Backoff(0.02, 2.0, 0.1), check_interval_s=0.02,
+                    on_attempt=on_attempt) as sup:
+        assert sup.wait_ready(10)
+        dev.emulator.unplug(0.05, serial="EMU-SL-9999")   # another scanner comes back
+        assert swapped.wait(10)                            # ... and is refused
+        assert not restored.is_set()
+        dev.emulator.unplug(0.05, serial="EMU-SL-0004")   # the right one is back
+        assert restored.wait(10) and sup.wait_ready(10)
+        assert dev.describe().serial == "EMU-SL-0004"
+        assert isinstance(dev.capture(10), ScanResult)
+    assert names.count("lost") == 1 and names.count("restored") == 1

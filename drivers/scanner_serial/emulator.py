@@ -210,9 +210,14 @@ class ScannerEmulator:
     def __exit__(self, *exc) -> None:
         self.stop()
 
-    def unplug(self, down_s: float | None = None) -> None:
-        """Pull the plug now: the pty is closed; it comes back after ``down_s`` seconds."""
+    def unplug(self, down_s: float | None = None, *, serial: str | None = None) -> None:
+        """Pull the plug now: the pty is closed; it comes back after ``down_s`` seconds.
+
+        ``serial`` makes another device come back on the same port (a swapped scanner).
+        """
         with self._lock:
+            if serial is not None:
+                self.identity = P.Identity(self.identity.model, serial, self.identity.firmware)
             self._unplug_fds()
             self._scan = None          # power lost: the device forgets the scan in memory
             self._last = None
