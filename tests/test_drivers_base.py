@@ -318,3 +318,20 @@ def test_fpstation_devices(tmp_path, capsys):
     assert "scanner  ready" in text and "EMU-SL-0004" in text and "detected devices" in text
     assert main(["devices", "--config", str(tmp_path / "missing.toml")]) == 1
     assert "not found" in capsys.readouterr().err
+
+
+def test_fpstation_devices_as_a_command(tmp_path):
+    """The real command in a child process: the table, and exit status 0."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    repo = Path(__file__).resolve().parents[1]
+    cfg = tmp_path / "station.toml"
+    fixture = repo / "fixtures" / "phantom-small-seed7-index"
+    cfg.write_text(f'[devices]\nscanner = "replay://{fixture}?device=scanner"\n'
+                   f'phone = "replay://{fixture}?device=phone"\n')
+    proc = subprocess.run([sys.executable, "-m", "station.cli", "devices", "--config", str(cfg)],
+                          cwd=repo, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "scanner  ready" in proc.stdout and "phone    ready" in proc.stdout
+    assert "PHANTOM-CAM-1" in proc.stdout and "contact  not-configured" in proc.stdout
