@@ -404,19 +404,21 @@ class Device(ABC):
 
         Raises :class:`DeviceDisconnectedError` (and moves to LOST) when it went away.
         """
-        self._call("ping", self._ping, timeout)
+        self._call("ping", self._ping, timeout, busy=False)
 
     def _ping(self, timeout: float) -> None:
         """Backends with a cheap status request override this (default: nothing to check)."""
 
     # -- the one place calls go through ------------------------------------------------
 
-    def _call(self, what: str, fn: Callable[[float], T], timeout: float | None) -> T:
+    def _call(self, what: str, fn: Callable[[float], T], timeout: float | None, *,
+              busy: bool = True) -> T:
         """Run ``fn(timeout)`` in the BUSY state with retries and error translation.
 
         ``fn`` receives the remaining time in seconds and must return within it (or raise
         :class:`DeviceTimeoutError`). A :class:`ProtocolError` is retried ``self.retries`` times
         while time remains; a :class:`DeviceDisconnectedError` moves the device to LOST.
+        ``busy=False`` (health checks) runs without the BUSY/READY events.
         """
         budget = check_timeout(timeout, self.default_timeout)
         with self._call_lock:
@@ -429,7 +431,8 @@ class Device(ABC):
                 raise DeviceStateError(f"{name}: {what} needs an open device (state is "
                                        f"{state.value}); call open() first")
             deadline = time.monotonic() + budget
-            self._set_state(DeviceState.BUSY, what)
+            if busy:
+                self._set_state(DeviceState.BUSY, what)
             attempt = 0
             end_state = DeviceState.READY
             try:

@@ -102,6 +102,7 @@ def test_life_cycle_events_and_results():
         retry = dev.capture(1)
         assert isinstance(retry, RetryResult) and retry.reason == RetryReason.LIFT_FINGER
         assert dev.describe().serial == "SN1"
+        dev.ping(1)                       # a health check publishes no busy/ready events
     assert [v for _, v in events] == ["opening", "ready", "busy", "ready", "busy", "ready",
                                       "closed"]
 
