@@ -10,7 +10,7 @@ import threading
 
 import hid
 import pytest
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.base import DeviceState, TriggerEvent
@@ -27,12 +27,14 @@ from drivers.supervise import Backoff, Supervisor
 from test_drivers_contract import TriggerInputContract, no_leaked_fds  # noqa: F401,E402
 
 FUZZ = os.environ.get("FPSTATION_FUZZ") == "1"
+#: the machine is shared: slow example generation is load, not a broken strategy
+SLOW_OK = [HealthCheck.too_slow]
 
 
 # ------------------------------------------------------------------------------ reports
 
 @given(st.integers(0, 7), st.integers(0, 255), st.integers(0, 2**32 - 1))
-@settings(deadline=None)
+@settings(deadline=None, suppress_health_check=SLOW_OK)
 def test_report_roundtrip(buttons, counter, time_ms):
     report = P.decode_report(P.encode_report(buttons, counter, time_ms))
     assert (report.buttons, report.counter, report.time_ms) == (buttons, counter, time_ms)
@@ -48,14 +50,14 @@ def _decode_or_protocol_error(data) -> None:
 
 @given(st.one_of(st.binary(max_size=20), st.lists(st.integers(0, 255), max_size=12),
                  st.lists(st.integers(-5, 300), max_size=9)))
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=400, deadline=None, suppress_health_check=SLOW_OK)
 def test_report_parser_raises_only_protocol_error(data):
     _decode_or_protocol_error(data)
 
 
 @pytest.mark.skipif(not FUZZ, reason="long fuzz run: set FPSTATION_FUZZ=1")
 @given(st.one_of(st.binary(max_size=20), st.lists(st.integers(-5, 300), max_size=12)))
-@settings(max_examples=12_000, deadline=None)
+@settings(max_examples=12_000, deadline=None, suppress_health_check=SLOW_OK)
 def test_report_parser_fuzz_long_run(data):
     _decode_or_protocol_error(data)
 
@@ -80,7 +82,7 @@ def feed(debouncer, changes):
 
 @given(bounces=st.integers(0, 6), spacing=st.integers(1, 4), hold=st.integers(60, 2000),
        window=st.integers(49, 59))  # the bounces (at most 6 * 2 * 4 = 48 ms) end inside it
-@settings(deadline=None)
+@settings(deadline=None, suppress_health_check=SLOW_OK)
 def test_bounces_inside_the_window_give_one_press_and_one_release(bounces, spacing, hold, window):
     changes = []
     for t0, level in ((1000, 1), (1000 + hold, 0)):

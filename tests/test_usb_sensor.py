@@ -35,6 +35,8 @@ from drivers.usb_sensor.emulator import (PID, VID, FtirEmulator, from_url, parse
 from test_drivers_contract import ContactSensorContract, no_leaked_fds  # noqa: F401,E402
 
 FUZZ = os.environ.get("FPSTATION_FUZZ") == "1"
+#: the machine is shared: slow example generation is load, not a broken strategy
+SLOW_OK = [HealthCheck.too_slow]
 SMALL = ramp_frames(64, 48, 4)
 
 
@@ -53,7 +55,7 @@ def intact(frame: ContactFrame, source: np.ndarray) -> bool:
 
 @given(seq=st.integers(0, 2**32 - 1), w=st.integers(1, 24), h=st.integers(1, 24),
        ts=st.integers(0, 2**64 - 1), data=st.data())
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, suppress_health_check=SLOW_OK)
 def test_frame_roundtrip(seq, w, h, ts, data):
     payload = data.draw(st.binary(min_size=w * h, max_size=w * h))
     raw = P.encode_frame(seq, w, h, payload, ts)
@@ -83,7 +85,7 @@ def _only_protocol_errors(raw: bytes) -> None:
 
 
 @given(_mutations())
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=400, deadline=None, suppress_health_check=SLOW_OK)
 def test_parsers_raise_only_protocol_error(raw):
     _only_protocol_errors(raw)
 
@@ -97,7 +99,7 @@ def _stream_items():
 
 
 @given(items=_stream_items(), cuts=st.lists(st.integers(0, 2000), max_size=8))
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, suppress_health_check=SLOW_OK)
 def test_reassembler_finds_every_frame_in_any_split(items, cuts):
     stream = b"".join(raw for _, raw in items)
     expected = [raw for kind, raw in items if kind == "frame"]
@@ -139,7 +141,7 @@ def _damage(raw: bytes, flips) -> bytes:
 
 
 @given(_damaged, st.integers(1, 64))
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, suppress_health_check=SLOW_OK)
 def test_reassembler_fuzz_never_raises_and_returns_only_intact_frames(stream, chunk):
     _fuzz_reassembler(stream, chunk)
 

@@ -14,7 +14,8 @@ from __future__ import annotations
 #   bounces=INT      contact bounces after each edge (default 3)
 #   bounce_ms=INT    spacing of the bounces (default 2)
 #   idle_ms=INT      repeat of the state while a pedal is held (default 100; 0 = none)
-#   realtime=BOOL    deliver reports when the device clock reaches them (default false: at once)
+#   realtime=BOOL    deliver reports when the device clock reaches them (default false: at once);
+#                    the realtime clock starts at the first open, so T counts from there
 #   unplug_polls=INT enumerations while unplugged before it returns (default 2)
 #   seed=INT         randomises bounce counts (0..bounces) when given
 #   serial=TEXT, debounce_ms=INT, timeout=FLOAT: passed on (serial also names the emulated pedal)
@@ -111,6 +112,7 @@ class EmulatedPedal:
         self._wake = threading.Event()
         self._closed = False
         self.delivered: list[bytes] = []
+        self.opened = False
         self._build()
 
     def _build(self) -> None:
@@ -309,6 +311,9 @@ class EmulatedHidDevice:
                 raise OSError("open failed")
             if cfg.permission_denied:
                 raise OSError("open failed")
+            if cfg.realtime and not pedal.opened:
+                pedal._boot = time.monotonic()  # realtime scripts count from the first open
+            pedal.opened = True
             self._generation = pedal.generation
 
     def open_path(self, path):
