@@ -218,11 +218,11 @@ class ScannerEmulator:
         with self._lock:
             if serial is not None:
                 self.identity = P.Identity(self.identity.model, serial, self.identity.firmware)
+            self._replugged.clear()    # before the host can notice the loss
             self._unplug_fds()
             self._scan = None          # power lost: the device forgets the scan in memory
             self._last = None
             self.unplugs += 1
-            self._replugged.clear()
             self._unplug_until = time.monotonic() + (self.down_s if down_s is None else down_s)
 
     def wait_replugged(self, timeout: float) -> bool:
