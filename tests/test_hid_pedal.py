@@ -290,3 +290,37 @@ class TestHardwareHidPedal(TriggerInputContract):
 
     def press(self, device):
         print("press the pedal now")
+
+
+def test_seeded_run_of_fifty_random_faults_keeps_every_press():
+    """55 seeded random faults (unplug, no answer, slow, garbage, short) between 30 presses:
+    every press arrives once, in order, and each unplug is restored within the back-off."""
+    import random
+
+    rng = random.Random(20261213)
+    n_presses, every = 30, 400
+    steps = []
+    for _ in range(55):
+        gap = rng.randrange(n_presses - 1)            # faults fall between presses, never during one
+        at = gap * every + 100 + 120 + rng.randrange(30, 150)
+        kind = rng.choice(["unplug", "no_answer", "slow", "garbage", "short"])
+        if kind == "no_answer":
+            steps.append(f"no_answer@{at}:{rng.randrange(10, 120)}")
+        elif kind == "slow":
+            steps.append(f"slow@{at}:{rng.randrange(1, 10)}")
+        else:
+            steps.append(f"{kind}@{at}")
+    unplugs = sum(s.startswith("unplug") for s in steps)
+    pedal = make_device(f"emu://pedal?presses={n_presses}&every_ms={every}&unplug_polls=1"
+                        f"&script={','.join(steps)}")
+    backoff = Backoff(initial_s=0.005, factor=2.0, max_s=0.04)
+    presses = []
+    with Supervisor(pedal, backoff=backoff) as supervisor:
+        while len(presses) < n_presses:
+            try:
+                presses.append(pedal.wait_press(5))
+            except DeviceDisconnectedError:
+                assert supervisor.wait_ready(10)
+    assert [p.meta["device_time_ms"] for p in presses] == [100 + k * every for k in range(n_presses)]
+    assert pedal.hidapi.pedal.unplugs == unplugs and supervisor.restorations == unplugs
+    assert supervisor.max_delay_used <= backoff.max_s
