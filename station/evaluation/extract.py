@@ -1,0 +1,126 @@
+"""``fpstation eval extract``: precision and recall of extracted minutiae against phantom truth.
+
+Per modality: the eight sampled FTIR contact frames, and the generic unwrapped image of each scan
+(true 3D minutiae are carried into the unwrapped image through its pixel-to-3D map).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from core.finger import FingerKind
+from core.image import FingerImage, ImageModality
+from core.minutia import angle_difference, direction_from_vector, minutiae_to_array
+
+NAME = "extract"
+HELP = "precision and recall of extracted minutiae against phantom truth, per modality"
+KIND_CYCLE = [FingerKind.INDEX, FingerKind.MIDDLE, FingerKind.RING, FingerKind.LITTLE, FingerKind.THUMB]
+#: A true minutia is found when an extracted one lies within this distance and angle.
+TOLERANCE_PX = 12.0
+TOLERANCE_DEG = 30.0
+#: A true 3D minutia is visible in an unwrapped image when a pixel maps this close to it.
+MAP_TOLERANCE_MM = 0.05
+#: Step along a true 3D direction used to find its direction in the image.
+DIRECTION_STEP_MM = 0.3
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--profile", default="full", choices=["full", "small"],
+                        help="simulation profile (default full)")
+    parser.add_argument("--tolerance-px", type=float, default=TOLERANCE_PX,
+                        help=f"position tolerance in pixels (default {TOLERANCE_PX:g})")
+    parser.add_argument("--tolerance-deg", type=float, default=TOLERANCE_DEG,
+                        help=f"direction tolerance in degrees (default {TOLERANCE_DEG:g})")
+
+
+def count_matches(found: np.ndarray, true_xy: np.ndarray, true_dir: np.ndarray,
+                  tol_px: float, tol_rad: float) -> int:
+    """One-to-one matches of found minutiae (N, >=3: x, y, direction) to true ones.
+
+    A pair is admissible when within ``tol_px`` and ``tol_rad``; the assignment maximises the
+    number of admissible pairs (Hungarian algorithm on a 0/1 cost).
+    """
+    if len(found) == 0 or len(true_xy) == 0:
+        return 0
+    dist = np.linalg.norm(found[:, None, :2] - true_xy[None, :, :2], axis=2)
+    ang = angle_difference(found[:, None, 2], true_dir[None, :])
+    ok = (dist <= tol_px) & (ang <= tol_rad)
+    rows, cols = linear_sum_assignment(np.where(ok, dist / tol_px, 1e6))
+    return int(np.count_nonzero(ok[rows, cols]))
+
+
+def truth_in_unwrapped(image: FingerImage, positions: np.ndarray, directions: np.ndarray):
+    """Pixel position and direction of true 3D minutiae (scanner frame) in an unwrapped image.
+
+    Returns ``(xy (K, 2), direction (K,))`` for the minutiae that some pixel maps to within
+    :data:`MAP_TOLERANCE_MM` (both the minutia and a point a little along its direction).
+    """
+    pmap = image.position_map
+    valid = np.all(np.isfinite(pmap), axis=2) & image.foreground
+    rows, cols = np.nonzero(valid)
+    tree = cKDTree(pmap[rows, cols].astype(np.float64))
+    d0, i0 = tree.query(positions)
+    d1, i1 = tree.query(positions + DIRECTION_STEP_MM * directions)
+    keep = (d0 <= MAP_TOLERANCE_MM) & (d1 <= 2 * MAP_TOLERANCE_MM)
+    xy = np.stack([cols[i0], rows[i0]], axis=1).astype(float)
+    xy2 = np.stack([cols[i1], rows[i1]], axis=1).astype(float)
+    direction = direction_from_vector(xy2[:, 0] - xy[:, 0], xy2[:, 1] - xy[:, 1])
+    return xy[keep], direction[keep]
+
+
+def _rates(tp: int, found: int, true: int) -> tuple[float, float]:
+    return (tp / found if found else float("nan"), tp / true if true else float("nan"))
+
+
+def run(args, progress) -> dict:
+    from core.minutiae import get_extractor
+    from core.phantom.simulate import FULL, SMALL, simulate_finger
+    from core.views import generic_view
+
+    profile = FULL if args.profile == "full" else SMALL
+    tol_rad = np.radians(args.tolerance_deg)
+    extractor = get_extractor("fpstation")
+    totals = {m: [0, 0, 0] for m in ("contact", "unwrapped")}
+    per_image = {m: [] for m in totals}
+    for k in range(args.n):
+        seed = args.seed + k
+        kind = FingerKind(args.kind) if args.kind else KIND_CYCLE[k % len(KIND_CYCLE)]
+        progress(f"phantom {k + 1}/{args.n}: seed {seed}, {kind.value}")
+        finger = simulate_finger(seed, kind, profile)
+        contact = finger.contact
+        for i in contact.sampled:
+            image = FingerImage(contact.frames[i], ppi=contact.ppi, modality=ImageModality.CONTACT)
+            found = minutiae_to_array(extractor.extract(image).minutiae)
+            inside = np.asarray(contact.minutiae_inside[i], bool)
+            true_xy = np.asarray(contact.minutiae_px[i])[inside]
+            true_dir = np.asarray(contact.minutiae_direction[i])[inside]
+            tp = count_matches(found, true_xy, true_dir, args.tolerance_px, tol_rad)
+            _add(totals["contact"], per_image["contact"], tp, len(found), len(true_xy))
+        for scan in finger.scans:
+            image = generic_view(scan.cloud).unwrapped.image
+            found = minutiae_to_array(extractor.extract(image).minutiae)
+            m = finger.minutiae
+            true_xy, true_dir = truth_in_unwrapped(image, scan.pose.apply(m.positions),
+                                                   scan.pose.apply_to_vectors(m.directions))
+            tp = count_matches(found, true_xy, true_dir, args.tolerance_px, tol_rad)
+            _add(totals["unwrapped"], per_image["unwrapped"], tp, len(found), len(true_xy))
+            progress(f"  {scan.name}: {len(found)} found, {len(true_xy)} true visible, {tp} matched")
+    out: dict = {"tolerance_px": args.tolerance_px, "tolerance_deg": args.tolerance_deg}
+    for modality, (tp, found, true) in totals.items():
+        precision, recall = _rates(tp, found, true)
+        out[f"{modality}_precision"] = precision
+        out[f"{modality}_recall"] = recall
+        out[f"{modality}_images"] = len(per_image[modality])
+        out[f"{modality}_true"] = true
+        out[f"{modality}_found"] = found
+        out[f"{modality}_per_image"] = per_image[modality]
+    return out
+
+
+def _add(total: list, per_image: list, tp: int, found: int, true: int) -> None:
+    total[0] += tp
+    total[1] += found
+    total[2] += true
+    precision, recall = _rates(tp, found, true)
+    per_image.append({"precision": precision, "recall": recall, "found": found, "true": true})
