@@ -1,10 +1,14 @@
 """``fpstation eval extract``: precision and recall of extracted minutiae against phantom truth.
 
 Per modality: the eight sampled FTIR contact frames, and the generic unwrapped image of each scan
-(true 3D minutiae are carried into the unwrapped image through its pixel-to-3D map).
+(true 3D minutiae are carried into the unwrapped image through its pixel-to-3D map). The main
+figures leave out a band along the print's boundary (true and extracted minutiae alike), where
+the boundary cuts ridges into false endings and no extractor can tell true minutiae from them;
+the ``*_all`` figures count everything.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
@@ -21,6 +25,8 @@ TOLERANCE_PX = 12.0
 TOLERANCE_DEG = 30.0
 #: A true 3D minutia is visible in an unwrapped image when a pixel maps this close to it.
 MAP_TOLERANCE_MM = 0.05
+#: Band along the foreground boundary left out of the main figures (about 1.3 ridge periods).
+BORDER_PX = 12.0
 #: Step along a true 3D direction used to find its direction in the image.
 DIRECTION_STEP_MM = 0.3
 
@@ -32,6 +38,9 @@ def add_arguments(parser) -> None:
                         help=f"position tolerance in pixels (default {TOLERANCE_PX:g})")
     parser.add_argument("--tolerance-deg", type=float, default=TOLERANCE_DEG,
                         help=f"direction tolerance in degrees (default {TOLERANCE_DEG:g})")
+    parser.add_argument("--border-px", type=float, default=BORDER_PX,
+                        help="band along the print boundary left out of the main figures "
+                             f"(default {BORDER_PX:g} px; the *_all figures keep it)")
 
 
 def count_matches(found: np.ndarray, true_xy: np.ndarray, true_dir: np.ndarray,
@@ -69,6 +78,16 @@ def truth_in_unwrapped(image: FingerImage, positions: np.ndarray, directions: np
     return xy[keep], direction[keep]
 
 
+def inside_band(mask: np.ndarray, xy: np.ndarray, border_px: float) -> np.ndarray:
+    """(K,) bool: points (col, row) farther than ``border_px`` from the outside of ``mask``."""
+    if len(xy) == 0:
+        return np.zeros(0, bool)
+    dist = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    col = np.clip(np.rint(xy[:, 0]).astype(int), 0, mask.shape[1] - 1)
+    row = np.clip(np.rint(xy[:, 1]).astype(int), 0, mask.shape[0] - 1)
+    return dist[row, col] > border_px
+
+
 def _rates(tp: int, found: int, true: int) -> tuple[float, float]:
     return (tp / found if found else float("nan"), tp / true if true else float("nan"))
 
@@ -81,8 +100,17 @@ def run(args, progress) -> dict:
     profile = FULL if args.profile == "full" else SMALL
     tol_rad = np.radians(args.tolerance_deg)
     extractor = get_extractor("fpstation")
-    totals = {m: [0, 0, 0] for m in ("contact", "unwrapped")}
+    totals = {m: [0, 0, 0] for m in ("contact", "unwrapped", "contact_all", "unwrapped_all")}
     per_image = {m: [] for m in totals}
+
+    def score(modality, mask, found, true_xy, true_dir):
+        tp = count_matches(found, true_xy, true_dir, args.tolerance_px, tol_rad)
+        _add(totals[f"{modality}_all"], per_image[f"{modality}_all"], tp, len(found), len(true_xy))
+        keep_f = inside_band(mask, found[:, :2], args.border_px)
+        keep_t = inside_band(mask, true_xy, args.border_px)
+        tp = count_matches(found[keep_f], true_xy[keep_t], true_dir[keep_t], args.tolerance_px, tol_rad)
+        _add(totals[modality], per_image[modality], tp, int(keep_f.sum()), int(keep_t.sum()))
+        return tp, int(keep_f.sum()), int(keep_t.sum())
     for k in range(args.n):
         seed = args.seed + k
         kind = FingerKind(args.kind) if args.kind else KIND_CYCLE[k % len(KIND_CYCLE)]
@@ -95,18 +123,18 @@ def run(args, progress) -> dict:
             inside = np.asarray(contact.minutiae_inside[i], bool)
             true_xy = np.asarray(contact.minutiae_px[i])[inside]
             true_dir = np.asarray(contact.minutiae_direction[i])[inside]
-            tp = count_matches(found, true_xy, true_dir, args.tolerance_px, tol_rad)
-            _add(totals["contact"], per_image["contact"], tp, len(found), len(true_xy))
+            score("contact", contact.masks[i], found, true_xy, true_dir)
         for scan in finger.scans:
             image = generic_view(scan.cloud).unwrapped.image
             found = minutiae_to_array(extractor.extract(image).minutiae)
             m = finger.minutiae
             true_xy, true_dir = truth_in_unwrapped(image, scan.pose.apply(m.positions),
                                                    scan.pose.apply_to_vectors(m.directions))
-            tp = count_matches(found, true_xy, true_dir, args.tolerance_px, tol_rad)
-            _add(totals["unwrapped"], per_image["unwrapped"], tp, len(found), len(true_xy))
-            progress(f"  {scan.name}: {len(found)} found, {len(true_xy)} true visible, {tp} matched")
-    out: dict = {"tolerance_px": args.tolerance_px, "tolerance_deg": args.tolerance_deg}
+            tp, nf, nt = score("unwrapped", image.foreground, found, true_xy, true_dir)
+            progress(f"  {scan.name}: {nf} found, {nt} true visible, {tp} matched "
+                     f"(away from the border)")
+    out: dict = {"tolerance_px": args.tolerance_px, "tolerance_deg": args.tolerance_deg,
+                 "border_px": args.border_px}
     for modality, (tp, found, true) in totals.items():
         precision, recall = _rates(tp, found, true)
         out[f"{modality}_precision"] = precision
