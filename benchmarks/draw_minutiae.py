@@ -56,6 +56,8 @@ def main(argv=None) -> int:
                     help="draw a phantom ridge pattern (dark ridges) with its true minutiae")
     ap.add_argument("--skeleton", action="store_true", help="add the skeleton panel")
     ap.add_argument("--scale", type=int, default=2, help="magnification (2)")
+    ap.add_argument("--modality", default="contact", choices=[m.value for m in ImageModality],
+                    help="modality of the images (selects the extraction parameters; default contact)")
     ap.add_argument("--out", type=Path, required=True, help="PNG or JPEG to write")
     args = ap.parse_args(argv)
     ex = get_extractor()
@@ -73,7 +75,7 @@ def main(argv=None) -> int:
         items.append((FingerImage(px, 500.0, ImageModality.CONTACT), truth))
     for path in args.images:
         items.append((read_image(path, ppi=args.ppi, default_ppi=500.0,
-                                 modality=ImageModality.CONTACT), None))
+                                 modality=ImageModality(args.modality)), None))
     for image, truth in items:
         r = ex.extract(image)
         panel = [draw(image.pixels, r.minutiae, scale=args.scale, truth=truth)]
