@@ -13,13 +13,12 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from core.finger import FingerKind
+from station.evaluation import phantom_cases
 from core.image import FingerImage, ImageModality
 from core.minutia import angle_difference, direction_from_vector, minutiae_to_array
 
 NAME = "extract"
 HELP = "precision and recall of extracted minutiae against phantom truth, per modality"
-KIND_CYCLE = [FingerKind.INDEX, FingerKind.MIDDLE, FingerKind.RING, FingerKind.LITTLE, FingerKind.THUMB]
 #: A true minutia is found when an extracted one lies within this distance and angle.
 TOLERANCE_PX = 12.0
 TOLERANCE_DEG = 30.0
@@ -111,10 +110,7 @@ def run(args, progress) -> dict:
         tp = count_matches(found[keep_f], true_xy[keep_t], true_dir[keep_t], args.tolerance_px, tol_rad)
         _add(totals[modality], per_image[modality], tp, int(keep_f.sum()), int(keep_t.sum()))
         return tp, int(keep_f.sum()), int(keep_t.sum())
-    for k in range(args.n):
-        seed = args.seed + k
-        kind = FingerKind(args.kind) if args.kind else KIND_CYCLE[k % len(KIND_CYCLE)]
-        progress(f"phantom {k + 1}/{args.n}: seed {seed}, {kind.value}")
+    for seed, kind in phantom_cases(args, progress):
         finger = simulate_finger(seed, kind, profile)
         contact = finger.contact
         for i in contact.sampled:

@@ -10,14 +10,13 @@ import time
 
 import numpy as np
 
-from core.finger import FingerKind
+from station.evaluation import phantom_cases
 from core.image import MM_PER_INCH
 from core.measure.ridges import block_ridge_periods
 from core.measure.surface import median_spacing_mm, relief_peak_to_valley_mm
 
 NAME = "phantom"
 HELP = "generate phantom fingers and measure scan sampling, ridge period, relief and contact figures"
-KIND_CYCLE = [FingerKind.INDEX, FingerKind.MIDDLE, FingerKind.RING, FingerKind.LITTLE, FingerKind.THUMB]
 
 
 def add_arguments(parser) -> None:
@@ -53,10 +52,7 @@ def run(args, progress) -> dict:
 
     profile = FULL if args.profile == "full" else SMALL
     per_finger, seeds, kinds, seconds = [], [], [], []
-    for k in range(args.n):
-        seed = args.seed + k
-        kind = FingerKind(args.kind) if args.kind else KIND_CYCLE[k % len(KIND_CYCLE)]
-        progress(f"phantom {k + 1}/{args.n}: seed {seed}, {kind.value}")
+    for seed, kind in phantom_cases(args, progress):
         start = time.perf_counter()
         finger = simulate_finger(seed, kind, profile, pressure=args.pressure)
         seconds.append(time.perf_counter() - start)

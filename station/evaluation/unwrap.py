@@ -17,11 +17,11 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from core.finger import FingerKind
+from station.evaluation import phantom_cases
 
 NAME = "unwrap"
 HELP = ("visualise and unwrap phantom scans; depth vs literal Alg. 1, ridge correlation, "
         "geodesic and map errors, times")
-KIND_CYCLE = [FingerKind.INDEX, FingerKind.MIDDLE, FingerKind.RING, FingerKind.LITTLE, FingerKind.THUMB]
 #: Pairs of minutiae closer than this on the surface are not scored (a 0.03 mm localisation error
 #: would be more than 1 % of their distance).
 MIN_PAIR_MM = 3.0
@@ -300,10 +300,7 @@ def run(args, progress) -> dict:
     """Measure both scans of each phantom; medians over scans, pair errors pooled over pairs."""
     per_scan = []
     labels = []
-    for k in range(args.n):
-        seed = args.seed + k
-        kind = FingerKind(args.kind) if args.kind else KIND_CYCLE[k % len(KIND_CYCLE)]
-        progress(f"phantom {k + 1}/{args.n}: seed {seed}, {kind.value}")
+    for seed, kind in phantom_cases(args, progress):
         surface, minutiae, scans = phantom_scans(seed, kind, args.spacing)
         for scan in scans:
             fig = measure_scan(scan, surface, minutiae, radius_mm=args.radius, ppi=args.ppi,
