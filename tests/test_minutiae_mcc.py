@@ -148,7 +148,7 @@ def test_both_consolidations_and_their_guards():
 
 def test_n_pairs_grows_with_the_template_size():
     assert n_pairs(2, 100) == 4 and n_pairs(100, 100) == 12
-    assert 4 < n_pairs(20, 30) < 12
+    assert 4 < n_pairs(30, 40) < 12
 
 
 def test_compatibility_is_symmetric_and_one_for_rigid_copies():

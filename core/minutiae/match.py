@@ -21,7 +21,9 @@ class MatchParams:
 
     Attributes
     ----------
-    min_np, max_np, mu_p, tau_p : number of top pairs n_P averaged by the score (4, 12, 20, 2/5).
+    min_np, max_np, mu_p, tau_p : number of top pairs n_P averaged by the score (4, 12, 30, 2/5;
+        the paper has mu_P = 20: with 30 a template of fewer than about 30 minutiae, a partial
+        print, is scored on fewer pairs, see docs/pipeline/minutiae.md).
     n_rel, w_r : relaxation iterations and weight (5, 1/2).
     mu_rho, tau_rho : sigmoids of the pair compatibility rho on distance (5 px at 500 ppi,
         -8/5), direction difference (pi/12, -30) and radial angle (pi/12, -30).
@@ -35,7 +37,7 @@ class MatchParams:
 
     min_np: int = 4
     max_np: int = 12
-    mu_p: float = 20.0
+    mu_p: float = 30.0
     tau_p: float = 0.4
     n_rel: int = 5
     w_r: float = 0.5
