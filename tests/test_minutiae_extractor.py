@@ -200,7 +200,8 @@ def test_holes_in_a_3d_mask_get_no_minutiae_near_them():
     assert len(r.minutiae) >= 10
     assert not r.mask[hole].any()
     d = np.array([np.hypot(m.x - 190, m.y - 190) for m in r.minutiae])
-    assert d.min() >= 40 + 8 - 1                  # the border rule applies at the hole's rim
+    border = PARAMS_BY_MODALITY[ImageModality.UNWRAPPED_3D].border
+    assert d.min() >= 40 + border - 1             # the border rule applies at the hole's rim
 
 
 @pytest.mark.parametrize("ppi", [72.0, 96.0, 5000.0])

@@ -192,6 +192,36 @@ def test_spur_and_its_bifurcation_are_removed_but_long_ridges_kept():
     assert (5, 30) not in removed and (74, 30) not in removed
 
 
+def test_a_ridge_cut_by_the_boundary_does_not_take_its_bifurcation_with_it():
+    sk = np.zeros((60, 80), bool)
+    sk[30, 5:75] = True
+    for k in range(1, 5):                           # a branch off the ridge, cut 4 px on
+        sk[30 - k, 40] = True
+    t = _traced(sk)
+    cut = np.array([tuple(p) == (40, 26) for p in t.xy])
+    bad = pp.spur_and_short_ridge(t, 8, cut)
+    removed = {tuple(p) for p in t.xy[bad]}
+    assert (40, 30) not in removed                  # the bifurcation stays
+    assert (40, 26) not in removed                  # the cut ending is the border rules' to drop
+
+
+def test_endings_facing_the_border_are_found_and_others_kept():
+    mask = np.zeros((60, 60), bool)
+    mask[10:50, 10:50] = True
+    dist = pp.border_distance(mask)
+    # an ending's angle points along its ridge, away from the gap ahead of it
+    xy = np.array([[14, 30], [14, 30], [30, 30], [14, 30]])
+    kind = np.array([pp.ENDING, pp.ENDING, pp.ENDING, pp.BIFURCATION])
+    angle = np.array([0.0, np.pi / 2, 0.0, 0.0])  # ridge runs in from the left border; along it
+    hit = pp.facing_border(xy, kind, angle, dist, reach=8.0)
+    assert hit.tolist() == [True, False, False, False]
+    assert not pp.facing_border(xy, kind, angle, dist, reach=3.0)[0]
+    assert not pp.facing_border(xy, kind, angle, dist, reach=0.0).any()
+    # off the image counts as outside
+    assert pp.facing_border(np.array([[2, 30]]), np.array([pp.ENDING]), np.array([0.0]),
+                            np.ones((60, 60), np.float32) * 5, reach=4.0)[0]
+
+
 def test_short_ridge_and_bridge_rules():
     sk = np.zeros((60, 80), bool)
     sk[10, 30:36] = True                            # a 6-pixel island

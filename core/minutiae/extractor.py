@@ -43,6 +43,9 @@ class ExtractionParams:
     gabor_across, gabor_along : Gabor envelope widths as fractions of T.
     min_blob : smallest ridge blob / valley hole kept by binarisation (pixels^2 at 500 ppi).
     border : minutiae closer than this to the foreground border are dropped (pixels).
+    border_reach : endings whose ridge, carried on past the ending, leaves the foreground within
+        this many ridge periods are dropped (the boundary cuts ridges into such endings);
+        0 turns the rule off.
     spur_len, bridge_len, gap_len : false-minutia rules as fractions of T.
     cluster_radius, cluster_max : a minutia with more than ``cluster_max`` others within
         ``cluster_radius`` x T is dropped.
@@ -63,7 +66,7 @@ class ExtractionParams:
     use_image_mask: bool = False
     seg_block: int = 16
     seg_threshold: float = 0.25
-    seg_erode: int = 4
+    seg_erode: int = 2
     grad_sigma: float = 1.0
     orient_sigma: float = 9.0
     default_period: float = 9.0
@@ -73,7 +76,8 @@ class ExtractionParams:
     gabor_across: float = 0.35
     gabor_along: float = 0.7
     min_blob: int = 20
-    border: float = 8.0
+    border: float = 3.0
+    border_reach: float = 1.0
     spur_len: float = 1.5
     bridge_len: float = 1.2
     gap_len: float = 1.3
@@ -91,7 +95,7 @@ class ExtractionParams:
 
 
 CONTACT = ExtractionParams()
-UNWRAPPED_3D = replace(CONTACT, ridges_dark=False, use_image_mask=True)
+UNWRAPPED_3D = replace(CONTACT, ridges_dark=False, use_image_mask=True, border=5.0)
 CONTACTLESS = replace(CONTACT, seg_threshold=0.2, min_coherence=0.2)
 
 PARAMS_BY_MODALITY: dict[ImageModality, ExtractionParams] = {
@@ -282,7 +286,7 @@ class FpstationExtractor(MinutiaeExtractor):
                                  "a fingerprint has (noise, text or a pattern that is not a finger)",
                           mask=mask if self.keep_maps else None)
         xy, kind, angle = self._minutiae(skel, cn, cand, dist, theta, coh, period, s, p)
-        q = pp.quality(xy, coh, dist, p.border * s)
+        q = pp.quality(xy, coh, dist, period)
         if len(xy) > p.max_minutiae:
             best = np.argsort(-q, kind="stable")[:p.max_minutiae]
             xy, kind, angle, q = xy[best], kind[best], angle[best], q[best]
@@ -305,11 +309,14 @@ class FpstationExtractor(MinutiaeExtractor):
         long_len = int(np.ceil(max(p.spur_len, p.bridge_len, p.direction_len) * period))
         tr = pp.trace_candidates(skel, cn, cand, long_len)
         angle = pp.minutia_angles(tr, theta, coh, int(round(p.direction_len * period)))
-        bad = pp.spur_and_short_ridge(tr, int(round(p.spur_len * period)))
-        bad |= pp.bridges(tr, int(round(p.bridge_len * period)))
-        bad |= pp.broken_ridges(tr.xy, tr.kind, angle, p.gap_len * period)
         xy, kind = tr.xy, tr.kind
-        bad |= dist[xy[:, 1], xy[:, 0]] < p.border * s
+        near = dist[xy[:, 1], xy[:, 0]] < p.border * s
+        cut = (kind == pp.ENDING) & (near | pp.facing_border(xy, kind, angle, dist,
+                                                            p.border_reach * period))
+        bad = pp.spur_and_short_ridge(tr, int(round(p.spur_len * period)), cut)
+        bad |= pp.bridges(tr, int(round(p.bridge_len * period)))
+        bad |= pp.broken_ridges(xy, kind, angle, p.gap_len * period)
+        bad |= near | cut
         bad |= coh[xy[:, 1], xy[:, 0]] < p.min_coherence
         keep = ~bad
         xy, kind, angle = xy[keep], kind[keep], angle[keep]

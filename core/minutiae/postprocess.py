@@ -1,7 +1,8 @@
 """False-minutia removal and the direction and quality of each minutia.
 
 Every rule is one function over arrays of candidates (vectorised; pairs through a k-d tree):
-border, spurs and short ridges, bridges, broken ridges, clusters.
+border (near it, and endings facing it), spurs and short ridges, bridges, broken ridges,
+clusters.
 """
 from __future__ import annotations
 
@@ -121,11 +122,18 @@ def minutia_angles(t: Traced, theta: np.ndarray, coherence: np.ndarray, length: 
     return np.mod(np.where(use, snapped, ang), 2 * np.pi)
 
 
-def spur_and_short_ridge(t: Traced, max_len: int) -> np.ndarray:
+def spur_and_short_ridge(t: Traced, max_len: int, cut: np.ndarray | None = None) -> np.ndarray:
     """Candidates to drop because an ending's ridge meets another minutia within ``max_len``.
 
     Ending to ending: a short ridge (both go); ending to a junction: a spur (the ending and the
     bifurcation at the junction go).
+
+    Parameters
+    ----------
+    t : Traced; max_len : pixels.
+    cut : optional (N,) bool, endings made by the foreground boundary cutting a ridge (see
+        :func:`facing_border`): they are dropped by the border rules, and their short ridge does
+        not take the true minutia at its other end with it.
 
     Returns
     -------
@@ -136,6 +144,8 @@ def spur_and_short_ridge(t: Traced, max_len: int) -> np.ndarray:
     tr = t.branches
     short = tr.steps <= max_len
     e = (t.kind[t.owner] == ENDING) & short & (tr.stop > 0)
+    if cut is not None:
+        e &= ~cut[t.owner]
     bad[t.owner[e]] = True
     # the minutia at the far end of each such trace
     far = _nearest(t.xy, tr.end[e], radius=2.0)
@@ -219,8 +229,47 @@ def border_distance(mask: np.ndarray) -> np.ndarray:
     return cv2.distanceTransform(m, cv2.DIST_L2, 5)[1:-1, 1:-1]
 
 
-def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, border: float) -> np.ndarray:
+def facing_border(xy: np.ndarray, kind: np.ndarray, angle: np.ndarray, dist: np.ndarray,
+                  reach: float) -> np.ndarray:
+    """Endings whose ridge, carried on past the ending, leaves the foreground within ``reach``.
+
+    The foreground boundary cuts every ridge that crosses it into an ending that faces it; a
+    true ending near the boundary usually has valley, not boundary, ahead of it.
+
+    Parameters
+    ----------
+    xy : (N, 2) int; kind : (N,) 1 ending / 3 bifurcation; angle : (N,) image angles (an
+        ending's points along its ridge, away from the gap); dist : (H, W) distance to the
+        background (:func:`border_distance`); reach : pixels looked ahead.
+
+    Returns
+    -------
+    (N,) bool, True for endings to drop (bifurcations are never True).
+    """
+    out = np.zeros(len(xy), bool)
+    end = np.flatnonzero(kind == ENDING)
+    if end.size == 0 or reach <= 0:
+        return out
+    steps = np.arange(1.0, reach + 0.5)                               # (S,)
+    px = xy[end, 0, None] - np.cos(angle[end])[:, None] * steps[None]
+    py = xy[end, 1, None] - np.sin(angle[end])[:, None] * steps[None]
+    h, w = dist.shape
+    c = np.rint(px).astype(np.intp)
+    r = np.rint(py).astype(np.intp)
+    outside = (c < 0) | (c >= w) | (r < 0) | (r >= h)
+    outside[~outside] = dist[r[~outside], c[~outside]] < 1.0
+    out[end] = outside.any(axis=1)
+    return out
+
+
+def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, scale: float) -> np.ndarray:
     """ISO-scale quality (0-100) from the local coherence and the distance to the border.
+
+    Parameters
+    ----------
+    xy : (N, 2) int; coherence, dist : (H, W) maps; scale : a minutia ``3 * scale`` pixels or
+        more from the border loses nothing for its position (the extractor passes the ridge
+        period); nearer, its quality falls to half at the border.
 
     Returns
     -------
@@ -229,7 +278,7 @@ def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, border: flo
     if len(xy) == 0:
         return np.zeros(0, int)
     c = coherence[xy[:, 1], xy[:, 0]]
-    b = np.clip(dist[xy[:, 1], xy[:, 0]] / (3 * border), 0, 1)
+    b = np.clip(dist[xy[:, 1], xy[:, 0]] / (3 * scale), 0, 1)
     return np.clip(np.rint(100 * np.sqrt(c) * (0.5 + 0.5 * b)), 1, 100).astype(int)
 
 
