@@ -2,9 +2,9 @@
 
 Per modality: the eight sampled FTIR contact frames, and the generic unwrapped image of each scan
 (true 3D minutiae are carried into the unwrapped image through its pixel-to-3D map). The main
-figures leave out a band along the print's boundary (true and extracted minutiae alike), where
-the boundary cuts ridges into false endings and no extractor can tell true minutiae from them;
-the ``*_all`` figures count everything.
+figures leave out a band of half a ridge period along the print's boundary (true and extracted
+minutiae alike): there the boundary cuts the ridge or the valley that defines a minutia, so the
+image does not show it; the ``*_all`` figures count everything.
 """
 from __future__ import annotations
 
@@ -24,8 +24,9 @@ TOLERANCE_PX = 12.0
 TOLERANCE_DEG = 30.0
 #: A true 3D minutia is visible in an unwrapped image when a pixel maps this close to it.
 MAP_TOLERANCE_MM = 0.05
-#: Band along the foreground boundary left out of the main figures (about 1.3 ridge periods).
-BORDER_PX = 12.0
+#: Band along the foreground boundary left out of the main figures: half the phantoms' ridge
+#: period (0.47 mm, 9.3 px at 500 ppi), where a minutia's ridge or valley is cut by the boundary.
+BORDER_PX = 5.0
 #: Step along a true 3D direction used to find its direction in the image.
 DIRECTION_STEP_MM = 0.3
 
