@@ -1,6 +1,9 @@
 """Ridge frequency: the spectral peak of overlapping windowed blocks.
 
-One FFT over all blocks at once (sliding windows stacked into one array).
+One FFT over all blocks at once (sliding windows stacked into one array). The peak is read from
+the radial power profile, not from the 2D peak that core.measure.ridges uses: on these 32 px
+blocks the 2D peak is noisier (with it, phantom contact recall fell from 0.865 to 0.836 and the
+DB2_B cross EER rose from 0 to 0.0067); on its 64 px blocks the 2D peak is the more accurate.
 """
 from __future__ import annotations
 
