@@ -25,12 +25,12 @@ import tempfile
 import threading
 import time
 import tty
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 from core.capture import sha256_bytes
 from drivers.errors import DeviceURLError
+from drivers.faults import ScriptedFault
 from drivers.scanner_serial import protocol as P
 from drivers.url import DeviceURL, Option
 
@@ -45,22 +45,12 @@ EMU_MODEL = "SL-EMU structured-light scanner"
 EMU_FIRMWARE = "1.4.0-emu"
 
 
-@dataclass(frozen=True)
-class Fault:
+class Fault(ScriptedFault):
     """One scripted fault: what happens at the ``at``-th request (``retry``: the ``at``-th scan)."""
 
-    kind: str
-    at: int
-    param: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault {self.kind!r}; known: {', '.join(FAULT_KINDS)}")
-        if int(self.at) != self.at or self.at < 1:
-            raise ValueError(f"fault position must be a positive integer, got {self.at!r}")
-
-    def __str__(self) -> str:
-        return f"{self.kind}@{self.at}" + ("" if self.param is None else f":{self.param:g}")
+    KINDS = FAULT_KINDS
+    FIRST = 1
+    UNIT = "request"
 
 
 def parse_faults(text: str) -> tuple[Fault, ...]:

@@ -42,6 +42,7 @@ import numpy as np
 import usb.backend
 import usb.core
 
+from drivers.faults import ScriptedFault
 from drivers.usb_sensor import protocol as P
 
 __all__ = ["VID", "PID", "FAULT_KINDS", "Fault", "parse_faults", "random_faults",
@@ -64,23 +65,12 @@ _EP_IN = 0x81
 _PACKET = 512
 
 
-@dataclass(frozen=True)
-class Fault:
+class Fault(ScriptedFault):
     """One scripted fault: ``kind`` at emitted frame number ``at``; ``param`` depends on kind."""
 
-    kind: str
-    at: int
-    param: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in FAULT_KINDS:
-            raise ValueError(f"unknown fault kind {self.kind!r}; use one of {', '.join(FAULT_KINDS)}")
-        if int(self.at) != self.at or self.at < 0:
-            raise ValueError(f"fault {self.kind}: frame number must be an integer >= 0, "
-                             f"got {self.at!r}")
-
-    def __str__(self) -> str:
-        return f"{self.kind}@{self.at}" + ("" if self.param is None else f":{self.param:g}")
+    KINDS = FAULT_KINDS
+    FIRST = 0
+    UNIT = "frame"
 
 
 def parse_faults(text: str, *, seed: int = 0, span: int = 120) -> list[Fault]:
