@@ -11,7 +11,7 @@ import numpy as np
 from scipy.special import erf
 
 from core.errors import InputError
-from core.minutia import Minutia, minutiae_to_array
+from core.minutia import minutiae_to_array
 
 
 @dataclass(frozen=True)

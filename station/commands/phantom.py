@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
     done = time.perf_counter()
     contact = finger.contact
     print(f"session   {out}")
-    print(f"scans     " + ", ".join(f"{s.name}: {len(s.cloud)} points" for s in finger.scans))
-    print(f"photos    " + ", ".join(f"{p.name}: {p.rgb.shape[1]}x{p.rgb.shape[0]}" for p in finger.photos))
+    print("scans     " + ", ".join(f"{s.name}: {len(s.cloud)} points" for s in finger.scans))
+    print("photos    " + ", ".join(f"{p.name}: {p.rgb.shape[1]}x{p.rgb.shape[0]}" for p in finger.photos))
     print(f"contact   {len(contact.frames)} frames, sampled {list(map(int, contact.sampled))}")
     print(f"minutiae  {len(finger.minutiae.types)} on the surface")
     print(f"seconds   {done - start:.1f} (simulate {simulated - start:.1f}, write {done - simulated:.1f})")
