@@ -24,7 +24,7 @@ from core.capture import Capture, DeviceIdentity, sha256_file
 from core.capture import CaptureModality
 from drivers.base import PhoneCamera, PhotoResult
 from drivers.errors import DeviceStateError, DeviceTimeoutError, DeviceUnavailableError, DeviceURLError
-from drivers.phone.adapter import PhoneHttpCamera
+from drivers.phone.adapter import SPOOL_ENV, PhoneHttpCamera, default_spool_dir
 from drivers.phone.emulator import (EXPECTED, Fault, PhoneEmulator, build_form, phantom_photos,
                                     seeded_script)
 from drivers.phone.server import PhoneServer, PhoneServerConfig, PhotoStore, lan_address
@@ -475,6 +475,31 @@ def test_adapter_spool_stores_before_acknowledging(tmp_path, photos):
         assert first.status == 201 and (tmp_path / "spool" / f"{first.sha256}.jpg").is_file()
         assert emu.post(photos[1]).status == 507         # queue full: the phone is told to resend
         assert cam.wait_photo(1).data == photos[0]
+
+
+def test_adapter_spools_by_default_and_only_spool_none_keeps_photos_in_memory(tmp_path, photos,
+                                                                              monkeypatch):
+    monkeypatch.setenv(SPOOL_ENV, str(tmp_path / "default-spool"))
+    assert default_spool_dir() == tmp_path / "default-spool"
+    with PhoneHttpCamera("http://127.0.0.1:0") as cam:          # no spool option given
+        sent = PhoneEmulator(cam.phone_url).post(photos[0])
+        assert sent.status == 201
+        stored = tmp_path / "default-spool" / f"{sent.sha256}.jpg"
+        assert stored.is_file() and stored.with_suffix(".json").is_file()
+        assert hashlib.sha256(stored.read_bytes()).hexdigest() == sent.sha256
+    monkeypatch.setenv(SPOOL_ENV, str(tmp_path / "unused"))
+    with PhoneHttpCamera("http://127.0.0.1:0?spool=none") as cam:
+        assert PhoneEmulator(cam.phone_url).post(photos[1]).status == 201
+        assert cam.wait_photo(1).data == photos[1]
+    assert not (tmp_path / "unused").exists()
+
+
+def test_default_spool_dir_follows_the_state_folder(monkeypatch, tmp_path):
+    monkeypatch.delenv(SPOOL_ENV, raising=False)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    if sys.platform not in ("win32", "darwin"):
+        assert default_spool_dir() == tmp_path / "state" / "fpstation" / "phone-spool"
+    assert default_spool_dir().name == "phone-spool"
 
 
 @pytest.mark.parametrize("url, words", [

@@ -12,13 +12,18 @@ from __future__ import annotations
 #   max_bytes=INT       size limit of one upload (default 25 MiB)
 #   read_timeout=FLOAT  seconds a phone may stay silent mid-upload (default 10)
 #   queue=INT           accepted photos kept while nobody waits (default 8; more get 507)
-#   spool=PATH          also store each photo there (<sha256>.<ext> + .json) before the phone is
-#                       told it arrived (default: none, the station stores it from the result)
+#   spool=PATH          store each photo there (<sha256>.<ext> + .json) before the phone is told it
+#                       arrived (default: $FPSTATION_PHONE_SPOOL, else the per-user state folder,
+#                       see default_spool_dir); spool=none keeps photos in memory only, so a crash
+#                       loses photos the phone was told arrived (tests and throwaway demos only)
 #   advertise=HOST      host put in phone_url (default: ADDR, or the LAN address for 0.0.0.0)
 #   timeout=FLOAT       default wait_photo timeout, seconds (default 60)
 # The token is secret: ``url`` (used in messages and the identity) shows it as ``token=***``.
 import logging
+import os
 import queue
+import sys
+from pathlib import Path
 
 from core.capture import DeviceIdentity
 from drivers.base import PhotoResult, PhoneCamera
@@ -28,7 +33,7 @@ from drivers.phone.server import (AcceptedPhoto, PhoneServer, PhoneServerConfig,
 from drivers.phone.upload import DEFAULT_MAX_BYTES, UploadError, check_token_format
 from drivers.url import DeviceURL, Option, parse_url
 
-__all__ = ["PhoneHttpCamera", "OPTIONS", "from_url", "detect"]
+__all__ = ["PhoneHttpCamera", "OPTIONS", "from_url", "detect", "default_spool_dir", "SPOOL_ENV"]
 
 log = logging.getLogger(__name__)
 
@@ -37,12 +42,37 @@ OPTIONS = (
     Option("max_bytes", int, DEFAULT_MAX_BYTES, minimum=1, help="upload size limit, bytes"),
     Option("read_timeout", float, 10.0, minimum=0.001, help="mid-upload silence limit, seconds"),
     Option("queue", int, 8, minimum=1, maximum=1000, help="photos kept while nobody waits"),
-    Option("spool", str, None, help="folder that also stores each photo before it is acknowledged"),
+    Option("spool", str, None, help="folder that stores each photo before it is acknowledged "
+                                    "(default: default_spool_dir(); 'none': memory only)"),
     Option("advertise", str, None, help="host name or address shown in the phone URL"),
     Option("timeout", float, 60.0, minimum=0.001, help="default wait_photo timeout, seconds"),
 )
 
 _CLOSED = object()
+#: Environment variable naming the default spool folder.
+SPOOL_ENV = "FPSTATION_PHONE_SPOOL"
+#: ``spool=`` values that turn the spool off.
+NO_SPOOL = ("none", "off", "memory")
+
+
+def default_spool_dir() -> Path:
+    """Where accepted photos are stored when the URL names no spool.
+
+    ``$FPSTATION_PHONE_SPOOL``, else the per-user state folder: ``$XDG_STATE_HOME/fpstation/
+    phone-spool`` (``~/.local/state/...``) on Linux and other POSIX systems,
+    ``~/Library/Application Support/fpstation/phone-spool`` on macOS,
+    ``%LOCALAPPDATA%\\fpstation\\phone-spool`` on Windows.
+    """
+    env = os.environ.get(SPOOL_ENV)
+    if env:
+        return Path(env).expanduser()
+    if sys.platform == "win32":
+        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
+    elif sys.platform == "darwin":
+        base = Path.home() / "Library" / "Application Support"
+    else:
+        base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    return base / "fpstation" / "phone-spool"
 
 
 def _host_port(parsed: DeviceURL) -> tuple[str, int]:
@@ -95,7 +125,10 @@ class PhoneHttpCamera(PhoneCamera):
                                         read_timeout_s=opts["read_timeout"],
                                         advertise=opts["advertise"])
         self._queue_size = opts["queue"]
-        self._spool = opts["spool"]
+        spool = opts["spool"]
+        if spool is None:
+            spool = str(default_spool_dir())
+        self._spool = None if spool.lower() in NO_SPOOL else spool
         self._photos: queue.Queue = queue.Queue()
         self._server: PhoneServer | None = None
         self._store: PhotoStore | None = None
