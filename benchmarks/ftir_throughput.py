@@ -14,6 +14,7 @@ from __future__ import annotations
 # in a loop with the sensor paced at --period-ms (and a 4-frame device buffer); latency is
 # time.perf_counter() when read_frame returns minus when the emulator made the frame ready.
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -21,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from drivers.record import encode_frames  # noqa: E402
 from drivers.usb_sensor.emulator import from_url, parse_faults, phantom_frames  # noqa: E402
 
 
@@ -44,9 +46,12 @@ def throughput(args) -> tuple[list[float], list[float]]:
         rates.append(args.frames / elapsed)
         if args.png:
             start = time.perf_counter()
-            for frame in result.frames:
-                frame.png()
-            png_rates.append(args.frames / (time.perf_counter() - start))
+            serial = [frame.png() for frame in result.frames]
+            one = args.frames / (time.perf_counter() - start)
+            start = time.perf_counter()
+            pooled = encode_frames(result.frames)
+            png_rates.append((one, args.frames / (time.perf_counter() - start)))
+            assert pooled == serial
     return rates, png_rates
 
 
@@ -90,8 +95,11 @@ def main(argv=None) -> int:
           f"{min(rates):.0f}, max {max(rates):.0f}  "
           f"[{(640 * 640 * statistics.median(rates)) / 1e6:.0f} MB/s]")
     if png_rates:
-        print(f"PNG encoding of those frames (encode_image, one thread): median "
-              f"{statistics.median(png_rates):.1f} frames/s")
+        one = statistics.median(r[0] for r in png_rates)
+        pooled = statistics.median(r[1] for r in png_rates)
+        print(f"PNG encoding of those frames: one thread median {one:.1f} frames/s; the recording "
+              f"tap's encoder (drivers.record.encode_frames, {os.cpu_count()} threads) median "
+              f"{pooled:.1f} frames/s = {pooled / one:.2f} x one thread")
     lat, fps, stats = latency(args)
     lat_ms = sorted(x * 1000 for x in lat)
     p95 = lat_ms[min(len(lat_ms) - 1, int(0.95 * len(lat_ms)))]

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 import threading
-from typing import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Iterator, Sequence
 
 from core.capture import DeviceIdentity
 from core.errors import SessionError
@@ -164,6 +166,20 @@ class RecordingScanner3D(_Tap, Scanner3D):
         raise NotImplementedError
 
 
+def encode_frames(frames: Sequence[ContactFrame], workers: int | None = None) -> list[bytes]:
+    """PNG bytes of every frame, in order, encoded on ``workers`` threads (default: every core).
+
+    The PNG encoder releases the GIL, so a roll of 80 frames is encoded about as many times
+    faster as there are cores (one core: about 45 frames/s for 640 x 640, below a 50 fps sensor).
+    Frames that arrived as PNG are passed through.
+    """
+    workers = max(1, min(len(frames), workers or os.cpu_count() or 1))
+    if workers == 1:
+        return [f.png() for f in frames]
+    with ThreadPoolExecutor(workers, thread_name_prefix="png-encode") as pool:
+        return list(pool.map(ContactFrame.png, frames))
+
+
 class RecordingContactSensor(_Tap, ContactSensor):
     def capture_sequence(self, n_frames: int,
                          timeout: float | None = None) -> SequenceResult | RetryResult:
@@ -176,10 +192,11 @@ class RecordingContactSensor(_Tap, ContactSensor):
         sampled = set(sample_indices(n)) if n >= SAMPLED_FRAME_COUNT else set()
         caps = []
         writer = self.recorder.writer
+        encoded = encode_frames(result.frames)
         with writer.batch():
-            for i, frame in enumerate(result.frames):
+            for i, (frame, data) in enumerate(zip(result.frames, encoded)):
                 caps.append(self.recorder._add(
-                    target, frame.png(), device=result.device, timestamp=frame.timestamp,
+                    target, data, device=result.device, timestamp=frame.timestamp,
                     meta=frame.header, frame_index=frame.index, sampled=i in sampled))
         if sampled and target.retake_of is None:
             try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 from datetime import datetime, timedelta, timezone
 
+import numpy as np
 import pytest
 
 from core.capture import CaptureModality, sha256_bytes
@@ -170,3 +171,17 @@ def test_replay_urls_and_bad_sessions(tmp_path):
         open_device(f"replay://{broken}?device=scanner")
     with pytest.raises(DeviceUnavailableError, match="no scan-3d captures for finger 5"):
         open_device(f"replay://{FIXTURE}?device=scanner&position=5")
+
+
+def test_frames_are_encoded_in_order_on_several_threads_with_the_serial_bytes():
+    from drivers.base import ContactFrame
+    from drivers.record import encode_frames
+
+    rng = np.random.default_rng(5)
+    frames = [ContactFrame(i, image=rng.integers(0, 255, (64, 80), dtype=np.uint8))
+              for i in range(9)]
+    frames.append(ContactFrame(9, data=frames[0].png()))        # arrived as PNG: passed through
+    serial = encode_frames(frames, workers=1)
+    assert serial == [f.png() for f in frames]
+    assert encode_frames(frames, workers=3) == serial
+    assert encode_frames([]) == []
