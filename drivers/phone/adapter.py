@@ -22,10 +22,10 @@ from __future__ import annotations
 import logging
 import os
 import queue
-import sys
 from pathlib import Path
 
 from core.capture import DeviceIdentity
+from core.paths import user_folder
 from drivers.base import PhotoResult, PhoneCamera
 from drivers.errors import DeviceTimeoutError, DeviceUnavailableError, DeviceURLError
 from drivers.phone.server import (AcceptedPhoto, PhoneServer, PhoneServerConfig, PhoneServerError,
@@ -66,13 +66,7 @@ def default_spool_dir() -> Path:
     env = os.environ.get(SPOOL_ENV)
     if env:
         return Path(env).expanduser()
-    if sys.platform == "win32":
-        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local")
-    elif sys.platform == "darwin":
-        base = Path.home() / "Library" / "Application Support"
-    else:
-        base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
-    return base / "fpstation" / "phone-spool"
+    return user_folder("state") / "phone-spool"
 
 
 def _host_port(parsed: DeviceURL) -> tuple[str, int]:
