@@ -78,7 +78,7 @@ class ExtractionParams:
     min_blob: int = 20
     border: float = 3.0
     border_reach: float = 1.0
-    spur_len: float = 1.5
+    spur_len: float = 1.0
     bridge_len: float = 1.2
     gap_len: float = 1.3
     cluster_radius: float = 1.0
