@@ -101,3 +101,10 @@ def test_secugen_templates_are_in_a_rescaled_frame_and_agree_with_ours(tmp_path,
     assert fig["refined_median"]["scale_y"] == pytest.approx(size[1] / 400, rel=0.02)
     assert fig["rescale"]["recall"] > 0.7 and fig["rescale"]["precision"] > 0.6
     assert fig["as-is"]["recall"] < 0.3
+
+
+def test_the_human_table_flattens_nested_figures():
+    from station.commands.eval import _flatten
+
+    rows = dict(_flatten({"images": 2, "rescale": {"recall": 0.9, "deep": {"x": 1}}, "empty": {}}))
+    assert rows == {"images": 2, "rescale.recall": 0.9, "rescale.deep.x": 1, "empty": {}}

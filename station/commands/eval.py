@@ -61,7 +61,18 @@ def _run(args: argparse.Namespace) -> int:
         json.dump(figures, sys.stdout, default=float)
         sys.stdout.write("\n")
     else:
-        width = max(len(k) for k in figures)
-        for key, value in figures.items():
+        rows = list(_flatten(figures))
+        width = max(len(k) for k, _ in rows)
+        for key, value in rows:
             print(f"{key:<{width}}  {_format_value(value)}")
     return 0
+
+
+def _flatten(figures: dict, prefix: str = ""):
+    """(key, value) rows of the figures, nested dicts as ``outer.inner`` keys."""
+    for key, value in figures.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            yield from _flatten(value, name + ".")
+        else:
+            yield name, value
