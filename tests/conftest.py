@@ -20,17 +20,11 @@ def shared_data() -> Path:
 @pytest.fixture(autouse=True, scope="session")
 def phone_spool_in_a_temporary_folder(tmp_path_factory):
     """Phone endpoints spool accepted photos by default: keep them out of the user's folders."""
-    import os
-
     from drivers.phone.adapter import SPOOL_ENV
 
-    old = os.environ.get(SPOOL_ENV)
-    os.environ[SPOOL_ENV] = str(tmp_path_factory.mktemp("phone-spool"))
-    yield
-    if old is None:
-        os.environ.pop(SPOOL_ENV, None)
-    else:
-        os.environ[SPOOL_ENV] = old
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(SPOOL_ENV, str(tmp_path_factory.mktemp("phone-spool")))
+        yield
 
 
 @pytest.fixture(autouse=True)

@@ -71,11 +71,10 @@ def nearest_pairs(found: np.ndarray, ref: np.ndarray, tol_px: float, tol_rad: fl
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
     d = np.linalg.norm(found[:, None, :2] - ref[None, :, :2], axis=2)
     d = np.where(angle_difference(found[:, None, 2], ref[None, :, 2]) <= tol_rad, d, np.inf)
+    rows = np.arange(len(found))
     j = np.argmin(d, axis=1)
-    i = np.argmin(d, axis=0)
-    mutual = (i[j] == np.arange(len(found))) & np.isfinite(d[np.arange(len(found)), j]) & \
-        (d[np.arange(len(found)), j] <= tol_px)
-    return np.flatnonzero(mutual), j[mutual]
+    mutual = (np.argmin(d, axis=0)[j] == rows) & (d[rows, j] <= tol_px)    # inf is never <= tol
+    return rows[mutual], j[mutual]
 
 
 def refine(found: np.ndarray, ref: np.ndarray, start: np.ndarray, tol_px: float, tol_rad: float,
