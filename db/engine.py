@@ -45,12 +45,12 @@ def default_data_dir() -> Path:
 
 
 def config_path() -> Path:
-    """The configuration file: ``$FPSTATION_CONFIG``, else ``$XDG_CONFIG_HOME/fpstation/config.toml``."""
+    """The configuration file: ``$FPSTATION_CONFIG``, else ``config.toml`` in the per-user
+    configuration folder (``$XDG_CONFIG_HOME/fpstation``, see :func:`core.paths.user_folder`)."""
     env = os.environ.get(ENV_CONFIG)
     if env:
         return Path(env).expanduser()
-    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
-    return base / "fpstation" / "config.toml"
+    return user_folder("config") / "config.toml"
 
 
 def _config_database() -> dict:
