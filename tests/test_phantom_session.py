@@ -32,10 +32,84 @@ def small_session(tmp_path_factory) -> Path:
     return out
 
 
+def _same_payload(a: Path, b: Path) -> None:
+    """Payload files made from floats (clouds, images, quantised maps) may differ in a last bit
+    on another CPU model (numpy's SIMD paths); compare what they hold instead of their bytes."""
+    if a.suffix == ".ply":
+        pa, pb = read_point_cloud(a).points, read_point_cloud(b).points
+        assert pa.shape == pb.shape and np.abs(pa - pb).max() <= 1e-5, a.name
+    elif a.suffix in {".png", ".jpg"}:
+        ia, ib = (read_image(f, ppi=500).pixels.astype(int) for f in (a, b))
+        diff = np.abs(ia - ib)
+        assert ia.shape == ib.shape and diff.max() <= 2 and (diff > 0).mean() < 1e-3, a.name
+    elif a.suffix == ".npz":
+        za, zb = np.load(a), np.load(b)
+        assert sorted(za.files) == sorted(zb.files), a.name
+        for key in za.files:
+            assert za[key].shape == zb[key].shape, (a.name, key)
+            d = np.abs(za[key].astype(np.float64) - zb[key].astype(np.float64))
+            assert d.max() <= 1 and (d > 0).mean() < 1e-3, (a.name, key)
+    else:
+        raise AssertionError(f"{a.name} differs from the fixture")
+
+
+def _without_hashes(manifest: dict, paths: set[str]) -> dict:
+    """The manifest with the sha256 of ``paths`` blanked (their content is compared apart)."""
+    text = json.dumps(manifest, sort_keys=True)
+    doc = json.loads(text)
+    for finger in doc["fingers"]:
+        for step in finger["steps"]:
+            for capture in step.get("captures", []):
+                if capture.get("file") in paths:
+                    capture["sha256"] = capture["bytes"] = None
+    doc["truth"]["files"] = {k: (None if k in paths else v) for k, v in doc["truth"]["files"].items()}
+    return doc
+
+
 def test_fixture_equals_generator_output(small_session):
     assert FIXTURE.is_dir(), "regenerate with: .venv/bin/fpstation phantom --seed 7 --kind index " \
-                             "--profile small --out fixtures/phantom-small-seed7-index"
-    assert file_hashes(small_session) == file_hashes(FIXTURE)
+                             "--profile small --out fixtures/phantom-small-seed7-index --force"
+    fresh, kept = file_hashes(small_session), file_hashes(FIXTURE)
+    assert fresh.keys() == kept.keys()
+    differing = {path for path in fresh if fresh[path] != kept[path]} - {"session.json"}
+    # JSON is rounded to fixed decimals (core.phantom.record.JSON_DECIMALS): byte-identical anywhere
+    assert not {path for path in differing if path.endswith(".json")}, differing
+    for path in sorted(differing):
+        _same_payload(small_session / path, FIXTURE / path)
+    fresh_manifest = json.loads((small_session / "session.json").read_text())
+    kept_manifest = json.loads((FIXTURE / "session.json").read_text())
+    assert _without_hashes(fresh_manifest, differing) == _without_hashes(kept_manifest, differing)
+    if not differing:  # on the machine the fixture was made on (or one alike) every byte agrees
+        assert fresh["session.json"] == kept["session.json"]
+
+
+def test_every_float_in_the_phantom_json_has_at_most_the_fixed_decimals(small_session):
+    from core.phantom.record import JSON_DECIMALS
+
+    def floats(obj):
+        if isinstance(obj, float):
+            yield obj
+        elif isinstance(obj, dict):
+            for v in obj.values():
+                yield from floats(v)
+        elif isinstance(obj, list):
+            for v in obj:
+                yield from floats(v)
+
+    for name in ("session.json", "truth/truth.json"):
+        values = list(floats(json.loads((small_session / name).read_text())))
+        assert values, name
+        assert all(round(v, JSON_DECIMALS) == v for v in values), name
+    truth = json.loads((small_session / "truth" / "truth.json").read_text())
+    # the values that escaped rounding before: pose angles and matrices
+    assert any(len(repr(abs(v)).split(".")[-1]) > 6 for v in floats(truth["scans"])), \
+        "poses keep their 9 decimals"
+
+
+def test_phantom_session_finishes_after_its_last_capture(small_session):
+    session = read_session(small_session)
+    last = max(c.timestamp for c in session.captures())
+    assert session.manifest.finished > last
 
 
 def test_session_is_complete_and_readable(small_session):

@@ -27,7 +27,6 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 FORMATS = DATA / "minutiae-formats"
 ISO_EXAMPLE = FORMATS / "iso19794-2-2005" / "annex-c2-example.iso"
 ANSI_EXAMPLE = FORMATS / "ansi378-2004" / "annex-b2-example.ansi"
-SECUGEN = DATA / "fvc2002" / "iso-templates-secugen"
 
 needs_data = pytest.mark.skipif(not FORMATS.is_dir(), reason=f"real data {DATA} is not present")
 
@@ -126,22 +125,43 @@ def test_padded_files_are_accepted_tolerantly_and_rejected_strictly():
     assert write_iso(probe) == raw[:struct.unpack(">I", raw[8:12])[0]]
 
 
+#: Every SecuGen template set under ../shared/data (PROVENANCE.md): files, and the fewest, most
+#: and total minutiae, counted from the raw bytes (the minutia count is byte 27 of a one-view
+#: record), not by the reader under test.
+SECUGEN_SETS = {
+    "fvc2002/iso-templates-secugen/DB1_B": (80, 13, 61, 2719),
+    "fvc2002/iso-templates-secugen/DB2_B": (40, 25, 69, 1579),
+    "fvc2002/iso-templates-secugen/DB3_B": (80, 13, 49, 2114),
+    "fvc2002/iso-templates-secugen/DB4_B": (80, 17, 38, 2124),
+    "fvc2004/iso-templates-secugen/DB3_B": (80, 21, 72, 3641),
+    "fvc2004/iso-templates-secugen/DB4_B": (80, 15, 67, 3024),
+}
+
+
 @needs_data
-def test_every_secugen_template_reads_strictly_in_its_300x400_frame():
-    files = sorted(SECUGEN.glob("DB*_B/*.iso"))
-    assert len(files) == 120
+def test_the_secugen_sets_listed_are_all_there_are():
+    found = {str(d.relative_to(DATA)) for d in DATA.glob("fvc*/iso-templates-secugen/DB*_B")}
+    assert found == set(SECUGEN_SETS), "a SecuGen set was added or removed: list its counts above"
+
+
+@needs_data
+@pytest.mark.parametrize("folder", sorted(SECUGEN_SETS))
+def test_every_secugen_template_reads_strictly_in_its_300x400_frame(folder):
+    files = sorted((DATA / folder).glob("*.iso"))
+    n_files, fewest, most, total = SECUGEN_SETS[folder]
+    assert len(files) == n_files
     counts = []
     for f in files:
         raw = f.read_bytes()
         t = read_template(raw, tolerant=False)
         assert t.format == ISO and (t.width, t.height, t.x_resolution, t.y_resolution) == \
-            (300, 400, 197, 197)
-        assert len(t.views) == 1 and t.views[0].finger_quality == 0
+            (300, 400, 197, 197), f.name
+        assert len(t.views) == 1 and t.views[0].finger_quality == 0, f.name
         xy = np.array([(m.x, m.y) for m in t.views[0].minutiae])
-        assert (xy >= 0).all() and (xy[:, 0] < 300).all() and (xy[:, 1] < 400).all()
-        assert write_iso(t) == raw
+        assert (xy >= 0).all() and (xy[:, 0] < 300).all() and (xy[:, 1] < 400).all(), f.name
+        assert write_iso(t) == raw, f"{f.name} does not rewrite byte-identically"
         counts.append(len(t.views[0].minutiae))
-    assert (min(counts), max(counts), sum(counts)) == (13, 69, 2719 + 1579)
+    assert (min(counts), max(counts), sum(counts)) == (fewest, most, total)
 
 
 # --- conventions, detection, construction --------------------------------------------------------

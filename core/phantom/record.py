@@ -79,6 +79,23 @@ def _r(values, digits: int = 6):
     return np.round(np.asarray(values, dtype=np.float64), digits).tolist()
 
 
+#: Decimals of every float the phantom writes to JSON. Another CPU model (other SIMD paths in
+#: numpy's transcendental functions) may change a float's last digit; nine decimals (1e-9 mm,
+#: 1e-9 degree) lie far above that and far below anything the truth is used for.
+JSON_DECIMALS = 9
+
+
+def round_floats(obj, decimals: int = JSON_DECIMALS):
+    """``obj`` (JSON-ready dicts, lists, numbers) with every float rounded to ``decimals``."""
+    if isinstance(obj, float):
+        return round(obj, decimals)
+    if isinstance(obj, dict):
+        return {k: round_floats(v, decimals) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [round_floats(v, decimals) for v in obj]
+    return obj
+
+
 def _devices(url_prefix: str) -> dict:
     return {d.kind: DeviceIdentity(d.kind, d.model, d.serial, d.firmware, f"{url_prefix}{d.kind}")
             for d in (SCANNER, PHONE, SENSOR)}
@@ -145,15 +162,17 @@ def record_phantom(finger, folder: str | Path, *, profile_name: str = "full",
     contact = finger.contact
     n_frames = len(contact.frames)
     sampled = {int(i) for i in contact.sampled}
+    # the synthetic clock stands one second after the last capture (the end of the roll)
+    finished = started + timedelta(seconds=STEP_OFFSETS_S["contact-roll"] + ROLL_DURATION_S + 1.0)
     with SessionWriter(folder, session_id=f"phantom-{finger.seed}-{FingerKind(finger.kind).value}",
                        station_id="phantom-generator", software_version=__version__,
                        operator="phantom generator", subject_pseudonym=f"PH{finger.seed:06d}",
-                       started=started, clock=lambda: started, fingers=[position]) as writer:
+                       started=started, clock=lambda: finished, fingers=[position]) as writer:
         for scan in finger.scans:
             writer.add_capture(position, scan.name, ply_bytes(scan.cloud), device=devices["scanner-3d"],
                                timestamp=started + timedelta(seconds=STEP_OFFSETS_S[scan.name]),
-                               quality={"points": float(len(scan.cloud)),
-                                        "spacing_mm": float(scan.spacing_mm)})
+                               quality=round_floats({"points": float(len(scan.cloud)),
+                                                     "spacing_mm": float(scan.spacing_mm)}))
         for photo in finger.photos:
             writer.add_capture(position, photo.name, photo.jpeg, device=devices["phone-camera"],
                                timestamp=started + timedelta(seconds=STEP_OFFSETS_S[photo.name]),
@@ -169,8 +188,8 @@ def record_phantom(finger, folder: str | Path, *, profile_name: str = "full",
                     position, "contact-roll", png,
                     device=devices["contact-sensor"], frame_index=i, sampled=i in sampled,
                     timestamp=t0 + timedelta(seconds=ROLL_DURATION_S * i / max(n_frames - 1, 1)),
-                    quality={"contact_area_mm2": float(contact.area_mm2[i])})
-        writer.add_truth_file(TRUTH_JSON, (json.dumps(truth_document(finger, profile_name),
+                    quality=round_floats({"contact_area_mm2": float(contact.area_mm2[i])}))
+        writer.add_truth_file(TRUTH_JSON, (json.dumps(round_floats(truth_document(finger, profile_name)),
                                                       sort_keys=True, indent=1) + "\n").encode())
         pattern = finger.pattern
         writer.add_truth_file(TRUTH_PATTERN, npz_bytes({
