@@ -33,7 +33,7 @@ from core.minutia import Minutia
 from core.session import SessionManifest, finger_folder_name
 from db.engine import Database
 from db.errors import DatabaseError
-from db.models import (RESULT_FIGURES, Artifact, Blob, CaptureRecord, EnrollmentSession, Finger,
+from db.models import (RESULT_DETAILS, RESULT_FIGURES, Artifact, Blob, CaptureRecord, EnrollmentSession, Finger,
                        PipelineRun, Result, SessionFile, Subject)
 
 FORMAT_NAME = "fpstation-export"
@@ -46,7 +46,7 @@ ANON_OPERATOR = "anonymized"
 FILE_COLUMNS = ("subject", "session", "finger", "finger_label", "item", "source", "step",
                 "modality", "format", "path", "sha256", "bytes", "minutiae")
 RESULT_COLUMNS = ("subject", "session", "finger", "finger_label", "stage", *RESULT_FIGURES,
-                  "figures", "run_code_version", "run_status", "run_duration_s",
+                  *RESULT_DETAILS, "capture", "figures", "run_code_version", "run_status", "run_duration_s",
                   "run_error_message", "created_at")
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 _EXTENSIONS = {"image/png": ".png", "image/jpeg": ".jpg", "image/tiff": ".tif",
@@ -513,14 +513,21 @@ class _Exporter:
             if res.pipeline_run_id:
                 run_ids.add(res.pipeline_run_id)
             figures = {k: _clean_float(getattr(res, k)) for k in RESULT_FIGURES}
+            details = {k: getattr(res, k) for k in RESULT_DETAILS}
+            capture = None
+            if res.capture_id is not None:
+                src = s.get(CaptureRecord, res.capture_id)
+                capture = {"session": uid_of.get(src.session_id), "id": src.source_id}
             entry["results"].append({"stage": res.stage, "session": uid_of.get(res.session_id),
-                                     "run": res.pipeline_run_id, **figures,
-                                     "figures": res.figures, "created_at": _iso(res.created_at)})
+                                     "run": res.pipeline_run_id, **figures, **details,
+                                     "capture": capture, "figures": res.figures,
+                                     "created_at": _iso(res.created_at)})
             run = res.pipeline_run
             self.results_csv.writerow([
                 code, uid_of.get(res.session_id, ""), int(pos), pos.label, res.stage,
                 *["" if figures[k] is None else repr(figures[k]) for k in RESULT_FIGURES],
-                _canonical(res.figures), run.code_version if run else "",
+                *["" if details[k] is None else str(details[k]) for k in RESULT_DETAILS],
+                capture["id"] if capture else "", _canonical(res.figures), run.code_version if run else "",
                 run.status if run else "", "" if not run or run.duration_s is None
                 else repr(run.duration_s), (run.error_message or "") if run else "",
                 _iso(res.created_at)])
@@ -744,14 +751,22 @@ def import_export(database: Database, folder: str | os.PathLike,
                 for res in f["results"]:
                     created = _parse(res["created_at"])
                     sid = sessions.get(res["session"])
+                    src = res.get("capture")
+                    cap_id = None
+                    if src:
+                        cap_id = s.scalar(select(CaptureRecord.id).where(
+                            CaptureRecord.session_id == sessions.get(src["session"]),
+                            CaptureRecord.source_id == src["id"]))
                     existing = s.scalar(select(Result.id).where(
                         Result.finger_id == fid, Result.stage == res["stage"],
-                        Result.created_at == created))
+                        Result.created_at == created, Result.capture_id.is_(None) if cap_id is None
+                        else Result.capture_id == cap_id))
                     if existing is not None:
                         continue
                     s.add(Result(finger_id=fid, session_id=sid, stage=res["stage"],
                                  pipeline_run_id=runs.get(res["run"]), figures=res["figures"],
-                                 created_at=created, **{k: res[k] for k in RESULT_FIGURES}))
+                                 created_at=created, capture_id=cap_id,
+                                 **{k: res.get(k) for k in RESULT_FIGURES + RESULT_DETAILS}))
                     summary["results"] += 1
     say(f"{folder}: {summary['sessions']} sessions, {summary['artifacts']} new artifacts, "
         f"{summary['results']} new results")

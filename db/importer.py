@@ -364,15 +364,23 @@ def store_artifact(database: Database, finger_id: int, kind: str, name: str, dat
 
 def record_result(database: Database, finger_id: int, stage: str, *,
                   session_id: int | None = None, pipeline_run_id: int | None = None,
+                  capture_id: int | None = None, method: str | None = None,
+                  reason: str | None = None, inliers: int | None = None,
                   figures: dict | None = None, **columns: float | None) -> int:
-    """Record a stage's figures for a finger (named columns of :class:`Result`, others in figures)."""
+    """Record a stage's figures for a finger (named columns of :class:`Result`, others in figures).
+
+    ``capture_id`` names the capture a per-capture result belongs to (a contact frame, a photo),
+    ``method`` how the stage got it, ``reason`` why it declined (then the figures may be empty).
+    """
     from db.models import RESULT_FIGURES
     unknown = set(columns) - set(RESULT_FIGURES)
     if unknown:
         raise DatabaseError(f"unknown result figures {sorted(unknown)}; put them in figures=")
     with database.session() as s:
         res = Result(finger_id=finger_id, stage=stage, session_id=session_id,
-                     pipeline_run_id=pipeline_run_id, figures=dict(figures or {}), **columns)
+                     pipeline_run_id=pipeline_run_id, capture_id=capture_id, method=method,
+                     reason=reason, inliers=None if inliers is None else int(inliers),
+                     figures=dict(figures or {}), **columns)
         s.add(res)
         s.flush()
         return res.id

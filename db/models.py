@@ -267,15 +267,32 @@ class Result(Base):
     reprojection_error_periods: Mapped[Optional[float]] = mapped_column(Float)
     score_generic: Mapped[Optional[float]] = mapped_column(Float)
     score_pose_aware: Mapped[Optional[float]] = mapped_column(Float)
+    #: Confidence (0-1) of each pose angle; ``pose_confidence`` is the overall one.
+    roll_confidence: Mapped[Optional[float]] = mapped_column(Float)
+    pitch_confidence: Mapped[Optional[float]] = mapped_column(Float)
+    yaw_confidence: Mapped[Optional[float]] = mapped_column(Float)
+    #: Correspondences the stage's final estimate rests on (fusion, registration).
+    inliers: Mapped[Optional[int]] = mapped_column(Integer)
+    #: For a result that belongs to one capture (a contact frame, a photo): that capture.
+    capture_id: Mapped[Optional[int]] = mapped_column(
+        ForeignKey("capture.id", ondelete="RESTRICT"), index=True)
+    #: How the stage reached its result (fusion: ``minutiae`` or ``geometry``; camera: ``dlt``...).
+    method: Mapped[Optional[str]] = mapped_column(String(32))
+    #: Why the stage declined to give a result (not fused, not registered); None when it did.
+    reason: Mapped[Optional[str]] = mapped_column(Text)
     #: Any other figure of the stage, by name.
     figures: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime] = mapped_column(default=utc_now)
 
     finger: Mapped[Finger] = relationship()
     pipeline_run: Mapped[Optional[PipelineRun]] = relationship()
+    capture: Mapped[Optional[CaptureRecord]] = relationship()
 
 
 #: Result columns holding a figure (exported and compared by name).
 RESULT_FIGURES = ("fusion_error_mm", "fusion_rms_mm", "roll_deg", "pitch_deg", "yaw_deg",
                   "pose_confidence", "reprojection_error_px", "reprojection_error_periods",
-                  "score_generic", "score_pose_aware")
+                  "score_generic", "score_pose_aware", "roll_confidence", "pitch_confidence",
+                  "yaw_confidence")
+#: Result columns that are not float figures (exported as they are, by name).
+RESULT_DETAILS = ("inliers", "method", "reason")

@@ -73,6 +73,12 @@ def _populate(database, tmp_path: Path, seeds=(11, 12)) -> dict:
                duration_s=0.25)
     record_result(database, finger_id, "pose", session_id=session_id, pipeline_run_id=run,
                   figures={"slices": 40}, **FIGURES)
+    record_result(database, finger_id, "register-contact", session_id=session_id,
+                  pipeline_run_id=run, capture_id=frame_id, method="scaled-orthographic",
+                  inliers=17, roll_confidence=0.25, score_generic=12.0, score_pose_aware=20.5)
+    record_result(database, finger_id, "register-contact", session_id=session_id,
+                  pipeline_run_id=run, capture_id=frame_id,
+                  reason="not registered: too few minutiae (3 pairs)")
     return {"folders": folders, "finger": finger_id, "unwrapped": unwrapped}
 
 
@@ -130,7 +136,10 @@ def test_export_layout_templates_and_images(database, tmp_path):
         path, sha = line.split(",")[9:11]
         assert hashlib.sha256((out / path).read_bytes()).hexdigest() == sha
     results = (out / "results.csv").read_text().splitlines()
-    assert len(results) == 2 and "0.0123" in results[1]
+    assert len(results) == 4 and "0.0123" in results[1]
+    assert results[0].split(",")[-11:-6] == ["yaw_confidence", "inliers", "method", "reason",
+                                            "capture"]
+    assert ",17,scaled-orthographic,,02-contact-roll-1," in results[2]
 
 
 def test_export_is_reproducible_folder_and_zip(database, tmp_path):
@@ -187,16 +196,23 @@ def test_round_trip_import_export_reimport(database, tmp_path):
             arts = sorted((a.kind, a.name, a.blob_sha256, a.ppi, a.subtype,
                            a.pipeline_run.code_version if a.pipeline_run else None)
                           for a in s.scalars(select(Artifact)))
-            res = sorted((r.stage, r.finger.position, *[getattr(r, k) for k in FIGURES],
+            res = sorted([(r.stage, r.finger.position, *[getattr(r, k) for k in FIGURES],
+                          r.roll_confidence, r.inliers, r.method, r.reason,
+                          r.capture.source_id if r.capture else None,
                           r.pipeline_run.status if r.pipeline_run else None, json.dumps(r.figures))
-                         for r in s.scalars(select(Result)))
+                          for r in s.scalars(select(Result))], key=repr)
             return caps, arts, res
 
     original = snapshot(database)
     other = connect(f"sqlite:///{tmp_path / 'second.sqlite3'}", tmp_path / "second-data")
     try:
         summary = import_export(other, out)
-        assert summary == {"sessions": 2, "results": 1, "artifacts": 3}
+        assert summary == {"sessions": 2, "results": 3, "artifacts": 3}
+        kept = [r for r in original[2] if r[0] == "register-contact"]
+        assert {r[-6:-2] for r in kept} == {
+            (17, "scaled-orthographic", None, kept[0][-3]),
+            (None, None, "not registered: too few minutiae (3 pairs)", kept[0][-3])}
+        assert kept[0][-3] is not None                      # the frame's capture id survives
         assert snapshot(other) == original
         # importing it again adds nothing
         assert import_export(other, out) == {"sessions": 2, "results": 0, "artifacts": 0}
