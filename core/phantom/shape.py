@@ -11,7 +11,7 @@ import numpy as np
 from core.errors import InputError
 from core.finger import FingerKind
 
-__all__ = ["FingerShape", "SHAPE_RANGES", "sample_shape"]
+__all__ = ["FingerShape", "SHAPE_RANGES", "NEAR_CIRCULAR_RATIO", "sample_shape"]
 
 #: Per-kind ranges (min, max) of the random shape parameters: maximum width (mm, at the base of
 #: the modelled segment), thickness ratio b/a, length of the modelled distal segment (mm), taper
@@ -145,13 +145,22 @@ class FingerShape:
                 "taper": self.taper, "cap_mm": self.cap_mm}
 
 
-def sample_shape(kind: FingerKind | str, rng: np.random.Generator) -> FingerShape:
+#: Thickness ratio b / a of the near-circular sections option (``sample_shape(...,
+#: near_circular=True)``): the sections are almost circles, so their orientation (the roll) is
+#: weakly defined.
+NEAR_CIRCULAR_RATIO = (0.96, 1.0)
+
+
+def sample_shape(kind: FingerKind | str, rng: np.random.Generator, *,
+                 near_circular: bool = False) -> FingerShape:
     """Draw a random adult finger shape of the given kind.
 
     Parameters
     ----------
     kind : finger kind (``"thumb"``, ``"index"``, ...).
     rng : numpy Generator; the draw is deterministic given its state.
+    near_circular : replace the thickness ratio by one drawn from :data:`NEAR_CIRCULAR_RATIO`
+        (after the other draws, so the other parameters are those of the default draw).
 
     Returns
     -------
@@ -170,4 +179,6 @@ def sample_shape(kind: FingerKind | str, rng: np.random.Generator) -> FingerShap
     ratio = mix(ranges["thickness_ratio"], rng.uniform())
     taper = mix(ranges["taper"], rng.uniform())
     cap = width * mix(ranges["cap_fraction"], rng.uniform())
+    if near_circular:
+        ratio = mix(NEAR_CIRCULAR_RATIO, rng.uniform())
     return FingerShape(kind, width, ratio, length, taper, cap)

@@ -150,8 +150,13 @@ def part_generators(seed: int) -> dict[str, np.random.Generator]:
 
 
 def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> tuple[FingerSurface, dict]:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY, shape_model: str = "ellipse",
+                    near_circular: bool = False) -> tuple[FingerSurface, dict]:
     """The true surface of ``simulate_finger(seed, kind, ...)`` without simulating any sensor.
+
+    ``shape_model`` is ``"ellipse"`` (elliptic sections, :class:`FingerSurface`) or
+    ``"realistic"`` (flatter pad, nail bulge and plate, asymmetry, bent axis, blunt tip:
+    :mod:`core.phantom.realistic`); ``near_circular`` draws thickness ratios of 0.96-1.0.
 
     Returns
     -------
@@ -160,19 +165,30 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
     ``simulate_scan(surface, generators["scan-left"], name="scan-left", spacing_mm=...)`` gives
     exactly the scan of ``simulate_finger`` at that spacing.
     """
+    from core.phantom import realistic
+
+    if shape_model not in realistic.SHAPE_MODELS:
+        raise InputError(f"unknown shape model {shape_model!r}; use one of {list(realistic.SHAPE_MODELS)}")
     rngs = part_generators(seed)
-    shape = sample_shape(FingerKind(kind), rngs["shape"])
-    u_range, w_range = print_domain(shape)
+    if shape_model == "realistic":
+        shape = realistic.sample_realistic_shape(FingerKind(kind), rngs["shape"], near_circular=near_circular)
+        u_range, w_range = realistic.realistic_print_domain(shape)
+        surface_type = realistic.RealisticFingerSurface
+    else:
+        shape = sample_shape(FingerKind(kind), rngs["shape"], near_circular=near_circular)
+        u_range, w_range = print_domain(shape)
+        surface_type = FingerSurface
     pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range,
                                      minutia_density=minutia_density)
     lo, hi = (0.012, 0.018) if weak_relief else (0.03, 0.08)
     relief = float(rngs["relief"].uniform(lo, hi))
-    return FingerSurface(shape, pattern, relief), rngs
+    return surface_type(shape, pattern, relief), rngs
 
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> PhantomFinger:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY, shape_model: str = "ellipse",
+                    near_circular: bool = False) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -185,6 +201,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
     minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
         1.0 is the pattern's natural density).
+    shape_model : ``"ellipse"`` (default) or ``"realistic"`` (see :func:`phantom_surface`).
+    near_circular : near-circular cross-sections (thickness ratio 0.96-1.0).
 
     Returns
     -------
@@ -207,7 +225,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     cpu: dict[str, float] = {}
     clock = _Clock(timings, cpu)
     clock.start("pattern")
-    surface, rngs = phantom_surface(seed, kind, weak_relief=weak_relief, minutia_density=minutia_density)
+    surface, rngs = phantom_surface(seed, kind, weak_relief=weak_relief, minutia_density=minutia_density,
+                                    shape_model=shape_model, near_circular=near_circular)
     shape, pattern, relief = surface.shape, surface.pattern, surface.relief_mm
     minutiae = surface.minutiae_3d()
 

@@ -198,6 +198,13 @@ class FingerSurface:
         self.pattern = pattern
         self.relief_mm = float(relief_mm)
         self.fade_mm = float(fade_mm)
+        self._build_chart(shape)
+        u_rng = pattern.u_range_mm
+        w_rng = pattern.w_range_mm
+        self._pattern_box = (float(u_rng[0]), float(u_rng[1]), float(w_rng[0]), float(w_rng[1]))
+
+    def _build_chart(self, shape: FingerShape) -> None:
+        """The skin-chart tables of the elliptic sections (subclasses build their own)."""
         self.k = shape.thickness_ratio
         self._theta_tab, self._e_tab = _ellipse_arc_table(self.k)
         self.e_pi = float(self._e_tab[-1])
@@ -207,9 +214,6 @@ class FingerSurface:
         self._w_asc = w[::-1].copy()
         self._s_by_w = s[::-1].copy()
         self.length_w_mm = float(w[0])
-        u_rng = pattern.u_range_mm
-        w_rng = pattern.w_range_mm
-        self._pattern_box = (float(u_rng[0]), float(u_rng[1]), float(w_rng[0]), float(w_rng[1]))
 
     # -- coordinate tables ---------------------------------------------------------------------
     def s_of_w(self, w) -> np.ndarray:
@@ -252,6 +256,16 @@ class FingerSurface:
         u = np.asarray(u, dtype=np.float64)
         w = np.asarray(w, dtype=np.float64)
         return (w >= 0) & (w <= self.length_w_mm) & (np.abs(u) <= self.half_perimeter(w))
+
+    def _u_bounds(self, w_rows: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """u at theta = t0 and t1 (radians) on the sections at w_rows, mm."""
+        a = self.shape.half_width(self.s_of_w(w_rows))
+        return a * self._e_of_theta(np.array(t0)), a * self._e_of_theta(np.array(t1))
+
+    def _wrap_u(self, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """u moved across the nail centre line back into the section's range."""
+        ph = np.maximum(self.half_perimeter(w), 1e-9)
+        return np.mod(u + ph, 2.0 * ph) - ph
 
     # -- geometry -----------------------------------------------------------------------------
     def frame(self, u, w) -> SurfaceFrame:
@@ -362,10 +376,8 @@ class FingerSurface:
         rows = np.arange(np.floor(lo_w / spacing_mm), np.ceil(hi_w / spacing_mm) + 1) + 0.5
         w_rows = rows * spacing_mm
         w_rows = w_rows[(w_rows >= lo_w) & (w_rows <= hi_w)]
-        a = self.shape.half_width(self.s_of_w(w_rows))
         t0, t1 = max(theta_range[0], -np.pi), min(theta_range[1], np.pi)
-        u_lo = a * self._e_of_theta(np.array(t0))
-        u_hi = a * self._e_of_theta(np.array(t1))
+        u_lo, u_hi = self._u_bounds(w_rows, t0, t1)
         j0 = np.ceil(u_lo / spacing_mm).astype(np.int64)
         j1 = np.floor(u_hi / spacing_mm).astype(np.int64)
         counts = np.maximum(j1 - j0 + 1, 0)
@@ -453,8 +465,7 @@ class FingerSurface:
             du = (a22 * b1 - a12 * b2) / det
             dw = (a11 * b2 - a12 * b1) / det
             w = np.clip(w + dw, 0.0, self.length_w_mm)
-            ph = np.maximum(self.half_perimeter(w), 1e-9)
-            u = np.mod(u + du + ph, 2.0 * ph) - ph          # across the nail centre line: wrap
+            u = self._wrap_u(u + du, w)                     # across the nail centre line: wrap
         fr = self.frame(u, w)
         r = pts - fr.points
         base_off = np.sum(r * fr.normals, 1)
