@@ -19,6 +19,10 @@ __all__ = ["SectionEllipse", "FIT_METHODS", "fit_section_ellipse", "ellipse_poin
 #: arc with ridge relief needs many more for a stable orientation).
 MIN_SECTION_POINTS = 40
 
+#: A fitted ellipse flatter than this (b / a) is degenerate (a line, a scanned plane), not a
+#: finger section (b / a is 0.7-1 for fingers).
+MIN_AXIS_RATIO = 0.1
+
 #: Fit methods: ``"ams"`` is ``cv2.fitEllipseAMS`` (approximate mean square; well behaved on
 #: partial arcs), ``"direct"`` is ``cv2.fitEllipseDirect`` (Fitzgibbon's direct least squares with
 #: the constraint 4AC - B^2 = 1, the paper's eqs. ellipse..H). The choice is measured in
@@ -78,7 +82,8 @@ def fit_section_ellipse(points: np.ndarray, method: str = "ams") -> SectionEllip
     Returns
     -------
     SectionEllipse, or None when the fit is degenerate (a line, a hyperbola-like blow-up, non-finite
-    output, or an ellipse far larger than the points' own spread).
+    output, an ellipse far larger than the points' own spread, or flatter than
+    :data:`MIN_AXIS_RATIO`).
 
     Raises
     ------
@@ -106,7 +111,7 @@ def fit_section_ellipse(points: np.ndarray, method: str = "ams") -> SectionEllip
         return None
     major, minor = 0.5 * max(w, h), 0.5 * min(w, h)
     centre_off = float(np.hypot(cx, cy))
-    if major > 4.0 * spread or centre_off > 3.0 * spread:
+    if major > 4.0 * spread or centre_off > 3.0 * spread or minor < MIN_AXIS_RATIO * major:
         return None
     angle = np.radians(angle_deg) + (0.0 if w >= h else 0.5 * np.pi)   # order the axes: major first
     return SectionEllipse(np.array([cx, cy]) + mean, float(major), float(minor), float(np.mod(angle, np.pi)))

@@ -34,8 +34,8 @@ MIN_POINTS = 2000
 #: 24-32 mm; the stable band of a 10 mm cloud is 7 mm).
 MIN_LENGTH_MM = 10.0
 #: A cloud whose normals' scatter has ``1 - lambda_0 / lambda_1`` below this is not elongated
-#: (a sphere gives about 0, a finger scan 0.6-0.95).
-MIN_ELONGATION = 0.35
+#: (a sphere or a cap of one gives 0-0.35, a finger scan 0.8-0.95).
+MIN_ELONGATION = 0.5
 #: Fewest fitted slices in the stable band.
 MIN_BAND_SECTIONS = 6
 #: Angle uncertainty (degrees) at which a confidence is 0.5 (see :func:`confidence`).
@@ -230,7 +230,7 @@ def normalise_pose(points, *, method: str = "ams", n_slices: int = N_SLICES,
     prov = provisional_axis(pts)
     if prov.elongation < MIN_ELONGATION:
         raise InputError(f"the cloud is not elongated like a finger (elongation {prov.elongation:.2f}, "
-                         f"a finger scan has 0.6-0.95): check that it is one finger's distal segment")
+                         f"a finger scan has 0.8-0.95): check that it is one finger's distal segment")
     axis, tip_conf = _orient_to_tip(pts, prov.centroid, prov.direction, n_slices)
     first = _slice_and_fit(pts, prov.centroid, axis, n_slices, band, method, roll=False)
     direction = first.line.direction * np.sign(first.line.direction @ axis)
@@ -365,7 +365,7 @@ def _slice_and_fit(pts: np.ndarray, origin: np.ndarray, axis: np.ndarray, n_slic
     if np.count_nonzero(in_band) < MIN_BAND_SECTIONS:
         raise PipelineError(f"only {np.count_nonzero(in_band)} slices of the stable band could be fitted "
                             f"with an ellipse (need {MIN_BAND_SECTIONS}); the cloud has "
-                            f"{len(pts)} points: is it a finger with both sides scanned?")
+                            f"{len(pts)} points: is the middle of the finger missing, or the cloud too sparse?")
     band_idx = np.flatnonzero(in_band)
     line = fit_axis_line(centres[band_idx], counts[band_idx].astype(float))
     weights = np.zeros(n_slices)
