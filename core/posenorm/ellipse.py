@@ -153,6 +153,8 @@ def orientation_std(ellipse: SectionEllipse, points: np.ndarray,
     orientation is undefined: J's angle column vanishes as a -> b).
     """
     pts = np.asarray(points, dtype=np.float64)
+    if len(pts) > 1000:                  # the estimate does not depend on N (see the formula)
+        pts = pts[np.linspace(0, len(pts) - 1, 1000).astype(np.int64)]
     r0 = ellipse_residuals(ellipse, pts)
     base = np.array([ellipse.centre[0], ellipse.centre[1], ellipse.major, ellipse.minor, ellipse.angle])
     steps = np.array([1e-4, 1e-4, 1e-4, 1e-4, 1e-5]) * np.array([1, 1, 1, 1, 1])
@@ -182,26 +184,30 @@ def breadth_angle(ellipse: SectionEllipse, points: np.ndarray) -> float:
     """Direction of the section's greatest breadth near the ellipse's major axis, radians (mod pi).
 
     The breadth in direction phi is the distance between the two support lines perpendicular to
-    it (99.5th and 0.5th percentiles of the points' projections: robust to stray points);
-    a parabola through the breadths at 21 angles within +-10 degrees gives its maximum. Any
-    deformation that keeps a mirror symmetry of the section (pad-nail or left-right) leaves
-    this direction on the frame's axis, whereas the ellipse fitted to the pad side alone turns
-    with a left-right asymmetry of the flanks (docs/pipeline/pose.md). NaN when either flank
-    (the points around the major axis' two ends) is not in the slice, or the breadth has no
-    maximum there (near-circular sections).
+    it (the 0.5 % most extreme projections on each side, robust to stray points; only the points
+    within 25 degrees of the two flanks can be extreme there); a parabola through the breadths at
+    11 angles within +-10 degrees gives its maximum. Any deformation that keeps a mirror symmetry
+    of the section (pad-nail or left-right) leaves this direction on the frame's axis, whereas the
+    ellipse fitted to the pad side alone turns with a left-right asymmetry of the flanks
+    (docs/pipeline/pose.md). NaN when either flank (the points around the major axis' two ends)
+    is not in the slice, or the breadth has no maximum there (near-circular sections).
     """
     d = np.asarray(points, dtype=np.float64) - ellipse.centre
     psi = np.arctan2(d[:, 1], d[:, 0])
-    for end in (ellipse.angle, ellipse.angle + np.pi):
+    offsets = np.linspace(-BREADTH_SEARCH_RAD, BREADTH_SEARCH_RAD, 11)
+    phis = ellipse.angle + offsets
+    dirs = np.stack([np.cos(phis), np.sin(phis)])
+    support = []
+    for sign, end in ((1.0, ellipse.angle), (-1.0, ellipse.angle + np.pi)):
         rel = np.angle(np.exp(1j * (psi - end)))
-        near = rel[np.abs(rel) < _FLANK_HALF_RAD]
-        hist = np.histogram(near, bins=10, range=(-_FLANK_HALF_RAD, _FLANK_HALF_RAD))[0]
+        near = np.abs(rel) < _FLANK_HALF_RAD
+        hist = np.histogram(rel[near], bins=10, range=(-_FLANK_HALF_RAD, _FLANK_HALF_RAD))[0]
         if np.count_nonzero(hist) < 9:
             return float("nan")
-    offsets = np.linspace(-BREADTH_SEARCH_RAD, BREADTH_SEARCH_RAD, 21)
-    phis = ellipse.angle + offsets
-    proj = d @ np.stack([np.cos(phis), np.sin(phis)])
-    breadth = np.percentile(proj, 99.5, axis=0) - np.percentile(proj, 0.5, axis=0)
+        proj = sign * (d[near] @ dirs)                       # (m, 11), larger = farther out
+        k = max(int(0.005 * len(d)), 1)
+        support.append(np.partition(proj, len(proj) - k, axis=0)[len(proj) - k])
+    breadth = support[0] + support[1]
     c2, c1, _ = np.polyfit(offsets, breadth, 2)
     if not c2 < 0:
         return float("nan")

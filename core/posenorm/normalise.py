@@ -27,7 +27,7 @@ STABLE_BAND = (0.10, 0.80)
 #: more do not make the fits better: the ridges and the shape, not the point count, limit them).
 MAX_POINTS = 120_000
 #: Points per slice handed to the fit at most (stride subsample inside the slice).
-MAX_SECTION_POINTS = 4000
+MAX_SECTION_POINTS = 2500
 #: Fewer points than this are not a finger scan.
 MIN_POINTS = 2000
 #: A cloud shorter than this along its axis is too short to slice (a finger's distal segment is
@@ -71,6 +71,8 @@ class SectionFits:
     breadth : (n,) direction of greatest breadth in the slice plane, radians modulo pi
         (:func:`core.posenorm.ellipse.breadth_angle`; NaN outside the band or where a flank is
         missing).
+    coverage : (n, 2) mean unit vector from the ellipse centre to the slice's points (0 if not
+        fitted): near 0 for a closed section, about 0.5-0.9 toward the side a sensor saw.
     line : AxisLine fitted to the band centres.
     line_weights : (n,) robust weight of each slice in the line fit (0 outside the band).
     """
@@ -86,6 +88,7 @@ class SectionFits:
     residual_rms: np.ndarray
     angle_std: np.ndarray
     breadth: np.ndarray
+    coverage: np.ndarray
     line: AxisLine
     line_weights: np.ndarray
 
@@ -236,7 +239,7 @@ def normalise_pose(points, *, method: str = "ams", n_slices: int = N_SLICES,
     direction = first.line.direction * np.sign(first.line.direction @ axis)
     final = _slice_and_fit(pts, first.line.point, direction, n_slices, band, method)
     y = final.line.direction * np.sign(final.line.direction @ direction)
-    z, roll_std, pad_conf, anis, roll_method = _roll_axis(pts, final, y)
+    z, roll_std, pad_conf, anis, roll_method = _roll_axis(final, y)
     x = np.cross(y, z)
     rotation = np.column_stack([x, y, z])
     t_apex = float(np.percentile((pts - final.line.point) @ y, 99.9))
@@ -347,6 +350,7 @@ def _slice_and_fit(pts: np.ndarray, origin: np.ndarray, axis: np.ndarray, n_slic
     rms = np.full(n_slices, np.nan)
     angle_std = np.full(n_slices, np.nan)
     breadth = np.full(n_slices, np.nan)
+    coverage = np.zeros((n_slices, 2))
     for i in range(n_slices):
         sel = order[starts[i]:starts[i + 1]]
         if len(sel) > MAX_SECTION_POINTS:
@@ -357,6 +361,8 @@ def _slice_and_fit(pts: np.ndarray, origin: np.ndarray, axis: np.ndarray, n_slic
         if ell is not None:
             centres[i] = origin + axis * 0.5 * (edges[i] + edges[i + 1]) + ell.centre @ basis
             rms[i] = float(np.sqrt(np.mean(ellipse_residuals(ell, q) ** 2)))
+            v = q - ell.centre
+            coverage[i] = np.mean(v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12), axis=0)
             if roll and in_band_pos[i]:
                 angle_std[i] = orientation_std(ell, q)
                 breadth[i] = breadth_angle(ell, q)
@@ -371,7 +377,7 @@ def _slice_and_fit(pts: np.ndarray, origin: np.ndarray, axis: np.ndarray, n_slic
     weights = np.zeros(n_slices)
     weights[band_idx] = line.weights
     return SectionFits(origin.copy(), axis, basis, edges, counts, tuple(ellipses), in_band, centres,
-                       rms, angle_std, breadth, line, weights)
+                       rms, angle_std, breadth, coverage, line, weights)
 
 
 def _axial_mean(angle: np.ndarray, weight: np.ndarray) -> tuple[float, float]:
@@ -392,7 +398,7 @@ def _axial_mean(angle: np.ndarray, weight: np.ndarray) -> tuple[float, float]:
     return float(mean), float(np.hypot(spread / np.sqrt(n_eff), 0.5 * split))
 
 
-def _roll_axis(pts: np.ndarray, fits: SectionFits, y: np.ndarray) -> tuple[np.ndarray, float, float, float, str]:
+def _roll_axis(fits: SectionFits, y: np.ndarray) -> tuple[np.ndarray, float, float, float, str]:
     """The pad normal z (unit, perpendicular to y) from the band ellipses, and its uncertainty.
 
     The width direction of the sections is their major axis (an axis: defined modulo 180
@@ -430,29 +436,21 @@ def _roll_axis(pts: np.ndarray, fits: SectionFits, y: np.ndarray) -> tuple[np.nd
     z = minor2 @ fits.basis
     z = z - (z @ y) * y
     z /= np.linalg.norm(z)
-    side = _pad_side(pts, fits, band)
+    side = _pad_side(fits, band)
     cos_side = float(side @ z)
     z = z if cos_side >= 0 else -z
     pad_conf = float(np.clip(abs(cos_side) * np.linalg.norm(side) / 0.1, 0.0, 1.0))
     return z, roll_std, pad_conf, anisotropy, method
 
 
-def _pad_side(pts: np.ndarray, fits: SectionFits, band: np.ndarray) -> np.ndarray:
+def _pad_side(fits: SectionFits, band: np.ndarray) -> np.ndarray:
     """(3,) mean unit vector from each band ellipse's centre to its slice's points (cloud frame).
 
     Its length is near 0 when the points surround the sections evenly and about 0.5-0.9 for the
     part of a section that a sensor sees.
     """
-    idx, q = fits.slice_coordinates(pts)
-    keep = np.isin(idx, band)
-    idx, q = idx[keep], q[keep]
-    centre2 = np.array([fits.ellipses[i].centre if fits.ellipses[i] is not None else [0.0, 0.0]
-                        for i in range(len(fits))])
-    v = q - centre2[idx]
-    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-    if len(v) == 0:
-        return np.zeros(3)
-    return v.mean(axis=0) @ fits.basis
+    w = fits.counts[band].astype(float)
+    return (w[:, None] * fits.coverage[band]).sum(axis=0) / max(w.sum(), 1.0) @ fits.basis
 
 
 def _axis_std(fits: SectionFits, x: np.ndarray, z: np.ndarray) -> tuple[float, float]:
