@@ -68,7 +68,7 @@ def test_angle_errors_are_per_angle_of_the_residual():
 
 
 def _args(**kw):
-    base = dict(seed=7, n=2, kind=None, input="truth-fused", shape="ellipse", near_circular=False,
+    base = dict(seed=7, n=2, kind=None, input="truth-fused", shape="ellipse", near_circular=False, roll_from="auto",
                 spacing=0.25, method="ams", max_rotation=30.0, figures=None, json=True)
     base.update(kw)
     return argparse.Namespace(**base)

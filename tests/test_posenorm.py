@@ -182,6 +182,14 @@ def test_any_starting_pose_gives_the_same_canonical_pose(finger, reference, roll
     assert np.abs(canonical - ref.normalise(finger)).max() < 0.05
 
 
+def test_roll_from_the_ellipses_only(finger, reference):
+    r = normalise_pose(finger, roll_from="ellipse")
+    assert r.roll_method == "ellipse" and reference.roll_method == "breadth"
+    assert np.all(np.abs(Pose(r.pose.rotation).euler_deg) < 0.3)
+    with pytest.raises(InputError, match="roll_from"):
+        normalise_pose(finger, roll_from="nail")
+
+
 def test_direct_fit_gives_the_same_pose(finger, reference):
     a, d = reference, normalise_pose(finger, method="direct")
     assert np.all(np.abs(Pose(a.pose.rotation.T @ d.pose.rotation).euler_deg) < 0.2)

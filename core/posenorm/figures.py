@@ -71,12 +71,12 @@ def _band_slices(result: PoseNormalisation, count: int) -> list[int]:
 
 
 def ellipse_figure(points: np.ndarray, result: PoseNormalisation, *, count: int = 4,
-                   panel_px: int = 300, max_points: int = 3000) -> np.ndarray:
+                   panel_px: int = 300, max_points: int = 3000, columns: int | None = None) -> np.ndarray:
     """Fitted ellipses (red) over their slices' points (blue) for ``count`` slices of the band.
 
     Each panel is one slice in the finger frame's x-z plane (mm, equal aspect, the pad up),
     labelled with its position along the slicing axis and the ellipse's semi-axes; the cross
-    marks the ellipse centre.
+    marks the ellipse centre. Panels are laid out ``columns`` per row (default: one row).
 
     Returns
     -------
@@ -88,7 +88,9 @@ def ellipse_figure(points: np.ndarray, result: PoseNormalisation, *, count: int 
     rot = result.pose.rotation
     to_xz = fits.basis @ np.column_stack([rot[:, 0], rot[:, 2]])
     chosen = _band_slices(result, count)
-    img = _canvas(panel_px + 10, len(chosen) * (panel_px + 10) + 10)
+    cols = max(1, min(columns or len(chosen), len(chosen)))
+    rows = -(-len(chosen) // cols)
+    img = _canvas(rows * (panel_px + 10), cols * (panel_px + 10) + 10)
     for k, i in enumerate(chosen):
         ell = fits.ellipses[i]
         qi = q[idx == i]
@@ -99,8 +101,8 @@ def ellipse_figure(points: np.ndarray, result: PoseNormalisation, *, count: int 
         centre = ell.centre @ to_xz
         lo = np.minimum(outline.min(axis=0), qi.min(axis=0)) - 1.0
         hi = np.maximum(outline.max(axis=0), qi.max(axis=0)) + 1.0
-        panel = _Panel(img, (10 + k * (panel_px + 10), 5, panel_px, panel_px), (lo[0], hi[0]), (lo[1], hi[1]),
-                       equal=True)
+        box = (10 + (k % cols) * (panel_px + 10), 5 + (k // cols) * (panel_px + 10), panel_px, panel_px)
+        panel = _Panel(img, box, (lo[0], hi[0]), (lo[1], hi[1]), equal=True)
         closed = np.vstack([outline, outline[:1]])
         panel.line(closed[:, 0], closed[:, 1], _RED, 1)
         panel.points(qi[:, 0], qi[:, 1], _BLUE, 2)
@@ -141,7 +143,7 @@ def axis_figure(result: PoseNormalisation, *, panel_px: int = 320) -> np.ndarray
         for j in np.flatnonzero(~in_band):
             c = panel.px(off[j], y[j])
             cv2.circle(img, (int(c[0]), int(c[1])), 4, _DARK, 1, cv2.LINE_AA)
-        panel.frame(f"centres: {name} offset from the axis x10 (mm)")
+        panel.frame(f"centres: {name} offset x10 (mm)")
         for tick in np.linspace(ylim[0], ylim[1], 5)[1:-1]:
             p = panel.px(-span, tick)
             cv2.putText(img, f"y {tick:.0f}", (int(p[0]) + 4, int(p[1]) + 4), _FONT, 0.35, _DARK, 1, cv2.LINE_AA)
@@ -163,18 +165,18 @@ def error_box_plots(figs, *, title: str = "pose errors", width: int = 900, heigh
     """
     kinds = sorted({f.kind for f in figs})
     img = _canvas(height, width)
-    cv2.putText(img, title, (12, 24), _FONT, 0.6, _DARK, 1, cv2.LINE_AA)
+    cv2.putText(img, title, (12, 20), _FONT, 0.6, _DARK, 1, cv2.LINE_AA)
     if not kinds:
         return img
     err = {kd: np.array([f.truth_err for f in figs if f.kind == kd]) for kd in kinds}
-    top = cap_deg or max(1.0, max(float(np.percentile(e, 95)) for e in err.values()) * 1.15)
-    left, right, bottom, up = 60, width - 20, height - 60, 40
+    top = cap_deg or max(0.1, max(float(np.percentile(e, 95)) for e in err.values()) * 1.15)
+    left, right, bottom, up = 60, width - 20, height - 60, 52
     panel = _Panel(img, (left, up, right - left, bottom - up), (0.0, 1.0), (0.0, top), equal=False)
     for tick in np.linspace(0.0, top, 6):
         p = panel.px(0.0, tick)
         cv2.line(img, (left, int(p[1])), (right, int(p[1])), (230, 230, 230), 1)
         cv2.putText(img, f"{tick:.2g}", (8, int(p[1]) + 4), _FONT, 0.4, _DARK, 1, cv2.LINE_AA)
-    cv2.putText(img, "error (deg)", (8, up - 8), _FONT, 0.4, _DARK, 1, cv2.LINE_AA)
+    cv2.putText(img, "error (deg)", (8, up - 12), _FONT, 0.4, _DARK, 1, cv2.LINE_AA)
     colours = (_RED, _BLUE, _GREEN)
     groups = len(kinds)
     for g, kd in enumerate(kinds):

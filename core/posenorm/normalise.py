@@ -12,7 +12,7 @@ from core.errors import InputError, PipelineError
 from core.pointcloud import PointCloud
 from core.pose import Pose
 from core.posenorm.axis import AxisLine, fit_axis_line, provisional_axis
-from core.posenorm.ellipse import (MIN_SECTION_POINTS, SectionEllipse, breadth_angle,
+from core.posenorm.ellipse import (FIT_METHODS, MIN_SECTION_POINTS, SectionEllipse, breadth_angle,
                                    ellipse_residuals, fit_section_ellipse, orientation_std)
 
 __all__ = ["PoseNormalisation", "SectionFits", "normalise_pose", "N_SLICES", "STABLE_BAND",
@@ -194,14 +194,16 @@ def confidence(std_deg: float, scale_deg: float = CONFIDENCE_SCALE_DEG) -> float
 
 
 def normalise_pose(points, *, method: str = "ams", n_slices: int = N_SLICES,
-                   band: tuple[float, float] = STABLE_BAND, max_points: int = MAX_POINTS) -> PoseNormalisation:
+                   band: tuple[float, float] = STABLE_BAND, max_points: int = MAX_POINTS,
+                   roll_from: str = "auto") -> PoseNormalisation:
     """Estimate the canonical finger pose of a 3D finger cloud (fused or a single scan).
 
     Steps (paper: "Pose Normalization"; deviations in docs/pipeline/pose.md): a provisional axis
     from the surface normals; which end is the tip (the sections shrink there); slices along the
     axis with an ellipse per slice; a robust line through the stable band's centres; one more pass
-    along that line; roll from the band ellipses' orientation (an axis, modulo 180 degrees) with the
-    sign fixed by the pad side (the points lie on the side the sensor saw, the ridged pad).
+    along that line; roll from the band sections' width direction (their greatest breadth when
+    both flanks are in the cloud, else the ellipses' major axis: an axis, modulo 180 degrees) with
+    the sign fixed by the pad side (the points lie on the side the sensor saw, the ridged pad).
 
     Parameters
     ----------
@@ -210,6 +212,8 @@ def normalise_pose(points, *, method: str = "ams", n_slices: int = N_SLICES,
     n_slices : slices over the cloud's extent along the axis.
     band : stable band as fractions of the extent from the joint end.
     max_points : stride subsample to at most this many points first.
+    roll_from : ``"auto"`` (the greatest breadth where both flanks are in the cloud, else the
+        ellipses) or ``"ellipse"`` (the ellipses' major axes only: the paper's rule, for comparison).
 
     Returns
     -------
@@ -224,12 +228,16 @@ def normalise_pose(points, *, method: str = "ams", n_slices: int = N_SLICES,
         Fewer than 6 slices of the stable band could be fitted.
     """
     pts = _validated(points)
-    if len(pts) > max_points:
-        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
+    if roll_from not in ("auto", "ellipse"):
+        raise InputError(f"roll_from must be 'auto' or 'ellipse', got {roll_from!r}")
+    if method not in FIT_METHODS:
+        raise InputError(f"unknown ellipse fit {method!r}; use one of {sorted(FIT_METHODS)}")
     if not (0.0 <= band[0] < band[1] <= 1.0):
         raise InputError(f"the stable band must be 0 <= lo < hi <= 1, got {band}")
     if n_slices < 2 * MIN_BAND_SECTIONS:
         raise InputError(f"n_slices must be at least {2 * MIN_BAND_SECTIONS}, got {n_slices}")
+    if len(pts) > max_points:
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(np.int64)]
     prov = provisional_axis(pts)
     if prov.elongation < MIN_ELONGATION:
         raise InputError(f"the cloud is not elongated like a finger (elongation {prov.elongation:.2f}, "
@@ -239,7 +247,7 @@ def normalise_pose(points, *, method: str = "ams", n_slices: int = N_SLICES,
     direction = first.line.direction * np.sign(first.line.direction @ axis)
     final = _slice_and_fit(pts, first.line.point, direction, n_slices, band, method)
     y = final.line.direction * np.sign(final.line.direction @ direction)
-    z, roll_std, pad_conf, anis, roll_method = _roll_axis(final, y)
+    z, roll_std, pad_conf, anis, roll_method = _roll_axis(final, y, use_breadth=roll_from == "auto")
     x = np.cross(y, z)
     rotation = np.column_stack([x, y, z])
     t_apex = float(np.percentile((pts - final.line.point) @ y, 99.9))
@@ -398,7 +406,7 @@ def _axial_mean(angle: np.ndarray, weight: np.ndarray) -> tuple[float, float]:
     return float(mean), float(np.hypot(spread / np.sqrt(n_eff), 0.5 * split))
 
 
-def _roll_axis(fits: SectionFits, y: np.ndarray) -> tuple[np.ndarray, float, float, float, str]:
+def _roll_axis(fits: SectionFits, y: np.ndarray, *, use_breadth: bool = True) -> tuple[np.ndarray, float, float, float, str]:
     """The pad normal z (unit, perpendicular to y) from the band ellipses, and its uncertainty.
 
     The width direction of the sections is their major axis (an axis: defined modulo 180
@@ -421,7 +429,7 @@ def _roll_axis(fits: SectionFits, y: np.ndarray) -> tuple[np.ndarray, float, flo
         w = np.ones(len(band))
     breadth = fits.breadth[band]
     seen = np.isfinite(breadth)
-    if np.count_nonzero(seen) >= MIN_BAND_SECTIONS:
+    if use_breadth and np.count_nonzero(seen) >= MIN_BAND_SECTIONS:
         mean_angle, std = _axial_mean(breadth[seen], w[seen])
         method = "breadth"
     else:

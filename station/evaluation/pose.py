@@ -38,6 +38,9 @@ def add_arguments(parser) -> None:
                         help="scanner grid pitch, mm (default: the FULL phantom profile's, 0.033)")
     parser.add_argument("--method", choices=("ams", "direct"), default="ams",
                         help="ellipse fit (default ams)")
+    parser.add_argument("--roll-from", choices=("auto", "ellipse"), default="auto",
+                        help="roll from the greatest breadth where both flanks are seen (auto, "
+                             "default) or from the ellipses only (the paper's rule)")
     parser.add_argument("--max-rotation", type=float, default=30.0,
                         help="injected rotations are uniform within +-this many degrees per angle (30)")
     parser.add_argument("--figures", metavar="DIR", default=None,
@@ -113,18 +116,18 @@ def _reference_seconds(points: np.ndarray) -> float:
 
 
 def measure_cloud(label: str, kind: str, cloud_finger: np.ndarray, rng: np.random.Generator, *,
-                  method: str = "ams", max_deg: float = 30.0) -> FingerFigures:
+                  method: str = "ams", max_deg: float = 30.0, roll_from: str = "auto") -> FingerFigures:
     """Place a finger-frame cloud at a random pose, normalise, then run the protocol on the result."""
     from core.posenorm import normalise_pose
 
     truth = random_pose(rng, max_deg)
     cloud = truth.apply(cloud_finger)
     t0, c0 = time.perf_counter(), time.process_time()
-    est = normalise_pose(cloud, method=method)
+    est = normalise_pose(cloud, method=method, roll_from=roll_from)
     seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     ref = _reference_seconds(cloud)
     injected = random_pose(rng, max_deg)
-    again = normalise_pose(injected.apply(est.normalise(cloud)), method=method)
+    again = normalise_pose(injected.apply(est.normalise(cloud)), method=method, roll_from=roll_from)
     return FingerFigures(
         label, kind, len(cloud),
         angle_errors(truth.rotation, est.pose.rotation), axis_error(truth.rotation, est.pose.rotation),
@@ -166,7 +169,8 @@ def summarise(figs: list[FingerFigures]) -> dict:
 def run(args, progress) -> dict:
     """Measure ``--n`` phantoms (kinds cycle index, little, thumb unless ``--kind``)."""
     base = {"input": args.input, "shape": args.shape, "near_circular": bool(args.near_circular),
-            "method": args.method, "max_rotation_deg": args.max_rotation}
+            "method": args.method, "roll_from": getattr(args, "roll_from", "auto"),
+            "max_rotation_deg": args.max_rotation}
     if args.input == "fused":
         return {**base, "fingers": 0, "available": False,
                 "reason": "not available: the fusion stage (issue 12) is not in this checkout yet; "
@@ -186,7 +190,8 @@ def run(args, progress) -> dict:
             cloud, label = np.vstack(list(clouds.values())), f"{seed}:{kind.value}:truth-fused"
         rng = np.random.default_rng([int(seed), 13])
         try:
-            fig = measure_cloud(label, kind.value, cloud, rng, method=args.method, max_deg=args.max_rotation)
+            fig = measure_cloud(label, kind.value, cloud, rng, method=args.method, max_deg=args.max_rotation,
+                                roll_from=base["roll_from"])
         except FpstationError as exc:
             failures.append(f"{label}: {exc}")
             progress(f"  failed: {exc}")
