@@ -47,45 +47,45 @@ def _slices(points: np.ndarray, shape, band=(0.1, 0.8)):
 def measure(n: int, spacing: float) -> dict:
     out = {}
     for model in ("ellipse", "realistic"):
-        for view in ("single", "fused"):
-            stats = {m: {"angle": [], "centre": [], "axes": [], "failed": 0, "cpu_us": []} for m in ("ams", "direct")}
-            for k in range(n):
-                seed, kind = 1 + k, KINDS[k % len(KINDS)]
-                surface, rngs = sim.phantom_surface(seed, kind, shape_model=model)
-                scans = [simulate_scan(surface, rngs[name], name=name, spacing_mm=spacing)
-                         for name in ("scan-left", "scan-right")]
-                clouds = [s.pose.inverse().apply(s.cloud.points) for s in scans]
-                views = [clouds[k % 2]] if view == "single" else [np.vstack(clouds)]
-                shape = surface.shape
-                for pts in views:
-                    for y, q in _slices(pts, shape):
-                        if isinstance(shape, RealisticShape):
-                            cx, cz, _, _ = shape.centre_and_slope(np.array([y]))
-                            centre, axes = np.array([cx[0], cz[0]]), None
-                        else:
-                            a = float(shape.half_width(y))
-                            centre, axes = np.zeros(2), (a, shape.thickness_ratio * a)
-                        for method in ("ams", "direct"):
-                            c0 = time.process_time()
-                            e = fit_section_ellipse(q, method)
-                            stats[method]["cpu_us"].append(1e6 * (time.process_time() - c0))
-                            if e is None:
-                                stats[method]["failed"] += 1
-                                continue
-                            stats[method]["angle"].append(np.degrees(abs(np.angle(np.exp(2j * e.angle))) / 2))
-                            stats[method]["centre"].append(float(np.linalg.norm(e.centre - centre)))
-                            if axes is not None:
-                                stats[method]["axes"].append(max(abs(e.major / axes[0] - 1), abs(e.minor / axes[1] - 1)))
-            for method, s in stats.items():
-                out[f"{model}.{view}.{method}"] = {
-                    "slices": len(s["angle"]) + s["failed"], "failed": s["failed"],
-                    "angle_err_deg_median": float(np.median(s["angle"])),
-                    "angle_err_deg_p95": float(np.percentile(s["angle"], 95)),
-                    "centre_err_mm_median": float(np.median(s["centre"])),
-                    "centre_err_mm_p95": float(np.percentile(s["centre"], 95)),
-                    "axes_rel_err_median": float(np.median(s["axes"])) if s["axes"] else None,
-                    "cpu_us_per_fit_median": float(np.median(s["cpu_us"])),
-                }
+        stats = {(view, m): {"angle": [], "centre": [], "axes": [], "failed": 0, "cpu_us": []}
+                 for view in ("single", "fused") for m in ("ams", "direct")}
+        for k in range(n):
+            seed, kind = 1 + k, KINDS[k % len(KINDS)]
+            surface, rngs = sim.phantom_surface(seed, kind, shape_model=model)
+            scans = [simulate_scan(surface, rngs[name], name=name, spacing_mm=spacing)
+                     for name in ("scan-left", "scan-right")]
+            clouds = [s.pose.inverse().apply(s.cloud.points) for s in scans]
+            shape = surface.shape
+            for view, pts in (("single", clouds[k % 2]), ("fused", np.vstack(clouds))):
+                for y, q in _slices(pts, shape):
+                    if isinstance(shape, RealisticShape):
+                        cx, cz, _, _ = shape.centre_and_slope(np.array([y]))
+                        centre, axes = np.array([cx[0], cz[0]]), None
+                    else:
+                        a = float(shape.half_width(y))
+                        centre, axes = np.zeros(2), (a, shape.thickness_ratio * a)
+                    for method in ("ams", "direct"):
+                        st = stats[(view, method)]
+                        c0 = time.process_time()
+                        e = fit_section_ellipse(q, method)
+                        st["cpu_us"].append(1e6 * (time.process_time() - c0))
+                        if e is None:
+                            st["failed"] += 1
+                            continue
+                        st["angle"].append(np.degrees(abs(np.angle(np.exp(2j * e.angle))) / 2))
+                        st["centre"].append(float(np.linalg.norm(e.centre - centre)))
+                        if axes is not None:
+                            st["axes"].append(max(abs(e.major / axes[0] - 1), abs(e.minor / axes[1] - 1)))
+        for (view, method), s in stats.items():
+            out[f"{model}.{view}.{method}"] = {
+                "slices": len(s["angle"]) + s["failed"], "failed": s["failed"],
+                "angle_err_deg_median": float(np.median(s["angle"])),
+                "angle_err_deg_p95": float(np.percentile(s["angle"], 95)),
+                "centre_err_mm_median": float(np.median(s["centre"])),
+                "centre_err_mm_p95": float(np.percentile(s["centre"], 95)),
+                "axes_rel_err_median": float(np.median(s["axes"])) if s["axes"] else None,
+                "cpu_us_per_fit_median": float(np.median(s["cpu_us"])),
+            }
     return out
 
 

@@ -40,11 +40,12 @@ MIN_ELONGATION = 0.5
 MIN_BAND_SECTIONS = 6
 #: Angle uncertainty (degrees) at which a confidence is 0.5 (see :func:`confidence`).
 CONFIDENCE_SCALE_DEG = 2.0
-#: Shape term of the roll uncertainty: ``SHAPE_ROLL_DEG / anisotropy`` degrees (about 1 degree
-#: for a normal finger, anisotropy 0.1; 5-10 degrees for near-circular sections, 0.01-0.02).
-#: Calibrated on the realistic phantom: its flank asymmetry (2-5 % of the half-width) turns the
-#: ellipse of the pad side by 0.9-2.3 degrees at anisotropy 0.1.
-SHAPE_ROLL_DEG = 0.1
+#: Shape term of the roll uncertainty: ``SHAPE_ROLL_DEG / anisotropy^2`` degrees (0.5 degree at
+#: anisotropy 0.15, 1 at 0.11, 5 at 0.05, 90 at 0.012). Calibrated on the realistic phantom
+#: (truth-fused, 50 fingers each): median roll errors of 0.63 degree at median anisotropy 0.149
+#: and 4.3 degrees at 0.051 (near-circular) both give about 0.012 x anisotropy^-2; an inverse
+#: first power does not fit both.
+SHAPE_ROLL_DEG = 0.012
 
 
 @dataclass(frozen=True, eq=False)
@@ -415,7 +416,7 @@ def _roll_axis(fits: SectionFits, y: np.ndarray, *, use_breadth: bool = True) ->
     (``"ellipse"``). z is perpendicular to it and to y; its sign: the pad is the side where the
     points are (the sensor saw the ridged pad; the nail side is unseen or sparse).
 
-    The uncertainty adds a shape term, ``SHAPE_ROLL_DEG / anisotropy``: a real section is not an
+    The uncertainty adds a shape term, ``SHAPE_ROLL_DEG / anisotropy^2``: a real section is not an
     ellipse, and the less eccentric it is, the more a small deviation turns its axes.
 
     Returns
@@ -438,7 +439,7 @@ def _roll_axis(fits: SectionFits, y: np.ndarray, *, use_breadth: bool = True) ->
         std = float(np.hypot(std, fit))
         method = "ellipse"
     anisotropy = float(np.median(anis))
-    shape = SHAPE_ROLL_DEG / max(anisotropy, 1e-6)
+    shape = SHAPE_ROLL_DEG / max(anisotropy, 1e-6) ** 2
     roll_std = float(np.hypot(np.degrees(std), shape))
     minor2 = np.array([-np.sin(mean_angle), np.cos(mean_angle)])
     z = minor2 @ fits.basis

@@ -58,6 +58,8 @@ class FingerFigures:
     axis_err: float
     protocol_err: tuple     # the same after normalise -> rotate -> normalise
     confidence: tuple       # roll, pitch, yaw
+    std_deg: tuple          # the estimated standard deviations behind them
+    roll_method: str
     anisotropy: float
     seconds: float
     cpu_seconds: float
@@ -131,7 +133,8 @@ def measure_cloud(label: str, kind: str, cloud_finger: np.ndarray, rng: np.rando
     return FingerFigures(
         label, kind, len(cloud),
         angle_errors(truth.rotation, est.pose.rotation), axis_error(truth.rotation, est.pose.rotation),
-        angle_errors(injected.rotation, again.pose.rotation), est.confidences, est.anisotropy,
+        angle_errors(injected.rotation, again.pose.rotation), est.confidences,
+        (est.roll_std_deg, est.pitch_std_deg, est.yaw_std_deg), est.roll_method, est.anisotropy,
         seconds, cpu, ref)
 
 
@@ -159,6 +162,7 @@ def summarise(figs: list[FingerFigures]) -> dict:
     out["speed_ratio"] = out["cpu_seconds_median"] / max(out["reference_seconds_median"], 1e-9)
     out["points_median"] = float(np.median([f.points for f in figs]))
     out["anisotropy_median"] = float(np.median([f.anisotropy for f in figs]))
+    out["roll_from_breadth"] = int(sum(f.roll_method == "breadth" for f in figs))
     out["protocol"] = {}
     for k, name in enumerate(ANGLES):
         out["protocol"][f"{name}_err_deg_median"] = float(np.median(prot[:, k]))
@@ -205,7 +209,8 @@ def run(args, progress) -> dict:
                       for kind in sorted({f.kind for f in figs})}
     out["per_finger"] = {f.label: {"roll_err_deg": f.truth_err[0], "pitch_err_deg": f.truth_err[1],
                                    "yaw_err_deg": f.truth_err[2], "axis_err_deg": f.axis_err,
-                                   "roll_confidence": f.confidence[0], "anisotropy": f.anisotropy}
+                                   "roll_confidence": f.confidence[0], "roll_std_deg": f.std_deg[0],
+                                   "roll_method": f.roll_method, "anisotropy": f.anisotropy}
                          for f in figs}
     if args.figures:
         from core.posenorm.figures import error_box_plots
