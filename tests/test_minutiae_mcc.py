@@ -181,13 +181,16 @@ def test_real_genuine_pair_outscores_real_impostor_pairs():
     assert genuine > 3 * max(match(t1, t3).score, match(t1, t4).score, match(t2, t3).score)
 
 
-def test_blocked_product_equals_the_plain_product():
-    from core.minutiae.mcc import dot_t
+def test_single_threaded_blas_restores_the_thread_count():
+    from core.minutiae.blas_threads import _blas_controllers, single_threaded_blas
 
-    rng = np.random.default_rng(12)
-    for m, n, k in [(1, 1, 1), (35, 34, 1536), (60, 3, 257), (2, 90, 5000)]:
-        a, b = rng.random((m, k)), rng.random((n, k))
-        assert np.allclose(dot_t(a, b), a @ b.T)
+    before = [c.get_num_threads() for c in _blas_controllers()]
+    with single_threaded_blas():
+        assert all(c.get_num_threads() == 1 for c in _blas_controllers())
+        rng = np.random.default_rng(12)
+        a, b = rng.random((300, 1248)), rng.random((250, 1248))
+        assert np.allclose(a @ b.T, np.einsum("ik,jk->ij", a, b))
+    assert [c.get_num_threads() for c in _blas_controllers()] == before
 
 
 def test_a_full_iso_template_builds_and_matches_quickly():

@@ -11,8 +11,8 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from core.errors import InputError
-from core.minutiae.mcc import DEFAULT_MCC, MCCParams, MCCTemplate, _dphi, build_template, \
-    local_similarity, psi
+from core.minutiae.mcc import DEFAULT_MCC, MCCParams, MCCTemplate, _dphi, abs_dphi, \
+    build_template, local_similarity, psi
 
 
 @dataclass(frozen=True)
@@ -87,15 +87,12 @@ def compatibility(a: MCCTemplate, b: MCCTemplate, ia: np.ndarray, ib: np.ndarray
     (K, K) float64 in [0, 1], the product of three sigmoids of the differences in distance,
     relative direction and radial angle; the diagonal is 0.
     """
-    pa, pb = a.xy[ia], b.xy[ib]
-    ta, tb = a.angle[ia], b.angle[ib]
-    da = pa[None, :, :] - pa[:, None, :]                          # t -> k in a
-    db = pb[None, :, :] - pb[:, None, :]
-    d1 = np.abs(np.hypot(da[..., 0], da[..., 1]) - np.hypot(db[..., 0], db[..., 1]))
-    d2 = np.abs(_dphi(_dphi(ta[:, None], ta[None, :]), _dphi(tb[:, None], tb[None, :])))
-    ra = _dphi(ta[:, None], np.arctan2(da[..., 1], da[..., 0]))
-    rb = _dphi(tb[:, None], np.arctan2(db[..., 1], db[..., 0]))
-    d3 = np.abs(_dphi(ra, rb))
+    ga, gb = a.geometry(), b.geometry()
+    sa, sb = np.ix_(ia, ia), np.ix_(ib, ib)
+    d1 = np.abs(ga.distance[sa] - gb.distance[sb])
+    turn = _dphi(a.angle[ia], b.angle[ib])                        # rotation each pair implies
+    d2 = abs_dphi(turn[:, None], turn[None, :])
+    d3 = abs_dphi(ga.radial[sa], gb.radial[sb])
     rho = (psi(d1, q.mu_rho[0], q.tau_rho[0]) * psi(d2, q.mu_rho[1], q.tau_rho[1])
            * psi(d3, q.mu_rho[2], q.tau_rho[2]))
     np.fill_diagonal(rho, 0.0)
@@ -229,13 +226,15 @@ def spectral_correspondences(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
     order = np.argsort(-x)
     chosen = []
     blocked = np.zeros(k, bool)
-    for t in order:                                                # at most k greedy steps
-        if blocked[t] or x[t] <= 1e-9:
+    agreement = np.zeros(k)                # sum of rho with the assignments chosen so far
+    for t in order[x[order] > 1e-9]:                               # at most k greedy steps
+        if blocked[t]:
             continue
-        if chosen and rho[t, chosen].mean() < q.spectral_min_compat:
+        if chosen and agreement[t] < q.spectral_min_compat * len(chosen):
             continue
         chosen.append(t)
         blocked |= conflict[t]
+        agreement += rho[:, t]
     chosen = np.array(chosen, np.intp)
     return np.stack([ia[chosen], ib[chosen]], axis=1), x[chosen]
 

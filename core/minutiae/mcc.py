@@ -1,17 +1,19 @@
 """Minutia Cylinder-Code (Cappelli, Ferrara, Maltoni, IEEE TPAMI 32(12), 2010).
 
-Cylinders of every minutia of a template and the local similarity matrix between two
-templates' cylinders, both vectorised (the similarity is three matrix products).
+Cylinders of every minutia of a template (over the neighbour pairs that touch them: a sparse
+product) and the local similarity matrix between two templates' cylinders (matrix products).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import erf
+from scipy import sparse
+from scipy.special import erf, expit
 
 from core.errors import InputError
 from core.minutia import minutiae_to_array
+from core.minutiae.blas_threads import single_threaded_blas
 
 
 @dataclass(frozen=True)
@@ -50,31 +52,95 @@ DEFAULT_MCC = MCCParams()
 class MCCTemplate:
     """A minutiae template with its cylinders, ready for matching.
 
+    Cells outside a cylinder's disc (centre farther than R) are never valid and hold 0, so the
+    cylinders are kept over the NC cells of the disc only (``disc``); the properties
+    ``values``, ``cell_valid`` and ``sq_cells`` give them in the paper's NS x NS layout.
+
     Attributes
     ----------
     minutiae : (N, 5) float64 x, y (pixels, y down), direction (core.minutia convention), type,
         quality.
     xy : (N, 2) float64 in a y-up frame (x, -y) at 500 ppi; angle : (N,) direction (radians).
     valid : (N,) bool, cylinders that pass the validity rules.
-    values : (V, NS*NS*ND) float64 cell values of the valid cylinders (0 at invalid cells).
-    cell_valid : (V, NS*NS) float64 1 where a spatial cell is valid.
-    sq_cells : (V, NS*NS) float64 sum over directions of the squared values of each cell.
+    disc_values : (V, NC*ND) float64 cell values of the valid cylinders on the disc cells
+        (0 at invalid cells), cell-major.
+    disc_valid : (V, NC) float64 1 where a disc cell is valid.
+    disc_sq : (V, NC) float64 sum over directions of the squared values of each disc cell.
     index : (V,) indices into ``minutiae`` of the valid cylinders.
     ppi : resolution the minutiae are in.
+    disc : (NC,) indices of the disc cells in the NS x NS layout (row-major).
+    params : the MCCParams the cylinders were built with.
+
+    The pairwise geometry of the minutiae (:meth:`geometry`) is computed on first use and kept.
     """
 
     minutiae: np.ndarray
     xy: np.ndarray
     angle: np.ndarray
     valid: np.ndarray
-    values: np.ndarray
-    cell_valid: np.ndarray
-    sq_cells: np.ndarray
+    disc_values: np.ndarray
+    disc_valid: np.ndarray
+    disc_sq: np.ndarray
     index: np.ndarray
     ppi: float
+    disc: np.ndarray
+    params: MCCParams = DEFAULT_MCC
+    _geometry: "PairGeometry | None" = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def partial(self) -> np.ndarray:
+        """Positions (into ``index``) of the cylinders with at least one invalid disc cell."""
+        return np.flatnonzero(self.disc_valid.min(axis=1, initial=1.0) < 1.0)
+
+    def geometry(self) -> "PairGeometry":
+        """Distances and angles between every two minutiae (computed once, then kept)."""
+        if self._geometry is None:
+            self._geometry = pair_geometry(self.xy, self.angle)
+        return self._geometry
+
+    def _full(self, on_disc: np.ndarray, per_cell: int) -> np.ndarray:
+        v = len(self.index)
+        out = np.zeros((v, self.params.ns * self.params.ns, per_cell))
+        out[:, self.disc] = on_disc.reshape(v, len(self.disc), per_cell)
+        return out.reshape(v, self.params.ns * self.params.ns * per_cell)
+
+    @property
+    def values(self) -> np.ndarray:
+        """(V, NS*NS*ND) float64 cell values in the paper's layout (0 at invalid cells)."""
+        return self._full(self.disc_values, self.params.nd)
+
+    @property
+    def cell_valid(self) -> np.ndarray:
+        """(V, NS*NS) float64 1 where a spatial cell is valid."""
+        return self._full(self.disc_valid, 1)
+
+    @property
+    def sq_cells(self) -> np.ndarray:
+        """(V, NS*NS) float64 sum over directions of the squared values of each cell."""
+        return self._full(self.disc_sq, 1)
+
+
+@dataclass(frozen=True)
+class PairGeometry:
+    """What the pair compatibility rho (eq. 25) reads of two minutiae t, k of one template.
+
+    Attributes
+    ----------
+    distance : (N, N) float64 |p_k - p_t| (pixels at 500 ppi).
+    radial : (N, N) float64 theta_t minus the direction of p_k - p_t, wrapped to [-pi, pi).
+    """
+
+    distance: np.ndarray
+    radial: np.ndarray
+
+
+def pair_geometry(xy: np.ndarray, angle: np.ndarray) -> PairGeometry:
+    """:class:`PairGeometry` of minutiae at ``xy`` (N, 2, y up) with directions ``angle`` (N,)."""
+    d = xy[None, :, :] - xy[:, None, :]                               # t -> k
+    return PairGeometry(np.hypot(d[..., 0], d[..., 1]),
+                        _dphi(angle[:, None], np.arctan2(d[..., 1], d[..., 0])))
 
 
 def _dphi(a, b):
@@ -82,9 +148,17 @@ def _dphi(a, b):
     return np.mod(np.asarray(a) - np.asarray(b) + np.pi, 2 * np.pi) - np.pi
 
 
+def abs_dphi(a, b):
+    """|a - b| wrapped to [0, pi], for angles with |a - b| <= 2 pi (both in one 2 pi range).
+
+    Equal to ``abs(_dphi(a, b))`` within rounding, without the modulo (a few cheap ufuncs).
+    """
+    return np.pi - np.abs(np.abs(np.subtract(a, b)) - np.pi)
+
+
 def psi(v, mu: float, tau: float):
     """The sigmoid Psi(v) = 1 / (1 + exp(-tau (v - mu))) of the paper (eq. 7)."""
-    return 1.0 / (1.0 + np.exp(np.clip(-tau * (np.asarray(v, float) - mu), -60, 60)))
+    return expit(tau * (np.asarray(v, float) - mu))
 
 
 def cell_offsets(p: MCCParams = DEFAULT_MCC) -> np.ndarray:
@@ -130,8 +204,134 @@ def hull_distance(points: np.ndarray, query: np.ndarray) -> np.ndarray:
     return np.where(inside, 0.0, seg)
 
 
+def disc_cells(p: MCCParams = DEFAULT_MCC) -> np.ndarray:
+    """Indices (row-major in the NS x NS layout) of the cells whose centre lies within R."""
+    return np.nonzero(np.hypot(*cell_offsets(p).T) <= p.radius)[0]
+
+
+def _neighbours(xy: np.ndarray, p: MCCParams):
+    """Which minutiae lie close enough to another's cylinder to touch one of its cells.
+
+    Returns
+    -------
+    near : (N, N) bool, j within R + 3 sigma_s of i (j != i); dx, dy : (N, N) float64 p_j - p_i.
+    """
+    dx = xy[None, :, 0] - xy[:, None, 0]
+    dy = xy[None, :, 1] - xy[:, None, 1]
+    near = np.hypot(dx, dy) <= p.radius + 3 * p.sigma_s
+    np.fill_diagonal(near, False)
+    return near, dx, dy
+
+
+def _spatial_contributions(u: np.ndarray, v: np.ndarray, disc: np.ndarray, p: MCCParams):
+    """Spatial Gaussian weight (eq. 4) of each neighbour at the disc cells it reaches.
+
+    A neighbour at (u, v) in a cylinder's frame reaches the cells whose centre lies within
+    3 sigma_s of it: at most a W x W window of the layout (W = 8 for the paper's parameters),
+    found from its position. The Gaussian of the distance is the product of the Gaussians along
+    the two axes.
+
+    Parameters
+    ----------
+    u, v : (P,) float64 neighbour positions in their cylinder's frame (pixels at 500 ppi).
+    disc : (NC,) the disc cells (:func:`disc_cells`).
+
+    Returns
+    -------
+    pair : (K,) int, ascending; slot : (K,) int position of the reached cell in ``disc``;
+    weight : (K,) float64 the Gaussian of the distance (eq. 4), > 0.
+    """
+    ds = 2.0 * p.radius / p.ns
+    half = (p.ns - 1) / 2.0
+    reach = 3 * p.sigma_s
+    w = int(np.floor(2 * reach / ds)) + 2
+    steps = np.arange(w)
+    kx = np.floor((u - reach) / ds + half).astype(np.intp)[:, None] + steps    # (P, W)
+    ky = np.floor((v - reach) / ds + half).astype(np.intp)[:, None] + steps
+    ex2 = (u[:, None] - (kx - half) * ds) ** 2
+    ey2 = (v[:, None] - (ky - half) * ds) ** 2
+    # slot of every layout cell in the disc (-1 outside it), padded by W on every side
+    slots = np.full((p.ns + 2 * w, p.ns + 2 * w), -1, np.intp)
+    slots[w:w + p.ns, w:w + p.ns].flat[disc] = np.arange(len(disc))
+    kx = np.clip(kx + w, 0, p.ns + 2 * w - 1)
+    ky = np.clip(ky + w, 0, p.ns + 2 * w - 1)
+    slot = slots[kx[:, :, None], ky[:, None, :]]                                 # (P, W, W)
+    pair, a, b = np.nonzero((ex2[:, :, None] + ey2[:, None, :] <= reach * reach) & (slot >= 0))
+    k2 = 2 * p.sigma_s ** 2
+    gx = np.exp(-ex2 / k2) / (p.sigma_s * np.sqrt(2 * np.pi))
+    gy = np.exp(-ey2 / k2)
+    return pair, slot[pair, a, b], gx[pair, a] * gy[pair, b]
+
+
+def _directional_contributions(ang_i: np.ndarray, ang_j: np.ndarray, p: MCCParams) -> np.ndarray:
+    """Directional weight (eq. 6) of each pair in each of the ND sections: (P, ND) float64."""
+    dd = 2 * np.pi / p.nd
+    phik = -np.pi + (np.arange(1, p.nd + 1) - 0.5) * dd
+    alpha = _dphi(phik[None, :], _dphi(ang_i, ang_j)[:, None])
+    k = p.sigma_d * np.sqrt(2)
+    return 0.5 * (erf((alpha + dd / 2) / k) - erf((alpha - dd / 2) / k))
+
+
+def _cells_near_hull(xy: np.ndarray, ang: np.ndarray, disc: np.ndarray,
+                     p: MCCParams) -> np.ndarray:
+    """Disc cells whose centre lies within omega of the minutiae's convex hull (eq. 3).
+
+    A minutia at depth h inside the hull has a disc of radius h inside it, so every cell
+    centre within omega + h of the minutia is near the hull; the exact distance is computed
+    only for the other cells (most cylinders away from the hull have none).
+
+    Returns
+    -------
+    (N, NC) bool.
+    """
+    off = cell_offsets(p)[disc]                                         # (NC, 2)
+    depth = hull_depth(xy, xy)                                          # (N,)
+    sure = np.hypot(off[:, 0], off[:, 1])[None, :] <= p.omega + depth[:, None] - 1e-9
+    ok = sure.copy()
+    m, k = np.nonzero(~sure)
+    if m.size:
+        c, s = np.cos(ang[m]), np.sin(ang[m])
+        q = np.stack([xy[m, 0] + c * off[k, 0] - s * off[k, 1],
+                      xy[m, 1] + s * off[k, 0] + c * off[k, 1]], axis=1)
+        ok[m, k] = hull_distance(xy, q) <= p.omega
+    return ok
+
+
+def hull_depth(points: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Distance of query points inside the convex hull of ``points`` to its boundary (0 outside).
+
+    Parameters
+    ----------
+    points : (N, 2) float; query : (Q, 2) float.
+
+    Returns
+    -------
+    (Q,) float64; 0 when there are fewer than three points or the hull is flat.
+    """
+    import cv2
+
+    if len(points) < 3:
+        return np.zeros(len(query))
+    hull = cv2.convexHull(points.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    ex, ey = np.roll(hull[:, 0], -1) - hull[:, 0], np.roll(hull[:, 1], -1) - hull[:, 1]
+    length = np.hypot(ex, ey)
+    keep = length > 1e-9
+    if keep.sum() < 3:
+        return np.zeros(len(query))
+    hull, ex, ey, length = hull[keep], ex[keep], ey[keep], length[keep]
+    qx = query[:, 0, None] - hull[None, :, 0]
+    qy = query[:, 1, None] - hull[None, :, 1]
+    side = (ex * qy - ey * qx) / length                                 # (Q, E) signed distances
+    orient = np.sign(np.sum(ex * np.roll(ey, -1) - ey * np.roll(ex, -1)))
+    return np.maximum((orient * side).min(axis=1), 0.0)
+
+
 def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> MCCTemplate:
-    """Cylinders of every minutia (eqs. 2-8), vectorised over minutiae, cells and neighbours.
+    """Cylinders of every minutia (eqs. 2-8), over the (cylinder, neighbour) pairs that touch.
+
+    Each neighbour adds to the cells within 3 sigma_s of it only (a window of the cell grid);
+    the sums over neighbours are one sparse product. The values equal the paper's dense
+    formulation (every cell against every minutia) within rounding.
 
     Parameters
     ----------
@@ -153,84 +353,45 @@ def build_template(minutiae, ppi: float = 500.0, p: MCCParams = DEFAULT_MCC) -> 
     scale = 500.0 / ppi
     xy = np.stack([arr[:, 0], -arr[:, 1]], axis=1) * scale
     ang = np.mod(arr[:, 2], 2 * np.pi)
-    ncell = p.ns * p.ns
-    L = ncell * p.nd
+    disc = disc_cells(p)
+    nc, ncell = len(disc), p.ns * p.ns
     if n == 0:
-        z = np.zeros((0, L))
-        return MCCTemplate(arr, xy, ang, np.zeros(0, bool), z, np.zeros((0, ncell)),
-                           np.zeros((0, ncell)), np.zeros(0, np.intp), ppi)
-    off = cell_offsets(p)                                          # (C, 2)
-    c, s = np.cos(ang), np.sin(ang)
-    # rotate the layout by each minutia's direction (y-up frame), eq. 2
-    cx = xy[:, 0, None] + c[:, None] * off[None, :, 0] - s[:, None] * off[None, :, 1]
-    cy = xy[:, 1, None] + s[:, None] * off[None, :, 0] + c[:, None] * off[None, :, 1]
-    centres = np.stack([cx, cy], axis=2)                           # (N, C, 2)
-    in_circle = np.hypot(off[:, 0], off[:, 1]) <= p.radius         # (C,)
-    hull_ok = (hull_distance(xy, centres.reshape(-1, 2)) <= p.omega).reshape(n, ncell)
-    cell_ok = hull_ok & in_circle[None]
-    dd = 2 * np.pi / p.nd
-    phik = -np.pi + (np.arange(1, p.nd + 1) - 0.5) * dd            # (ND,)
-    dtheta = _dphi(ang[:, None], ang[None, :])                     # (N, N) eq. 8 argument
-    alpha = _dphi(phik[None, None, :], dtheta[:, :, None])         # (N, N, ND)
-    k = p.sigma_d * np.sqrt(2)
-    gd = 0.5 * (erf((alpha + dd / 2) / k) - erf((alpha - dd / 2) / k))
-    values = np.empty((n, ncell, p.nd))
-    # neighbour contributions in blocks of cylinders: (block, C cells, N neighbours) at a time
-    block = max(1, 2_000_000 // (ncell * n))
-    for s0 in range(0, n, block):
-        sl = slice(s0, min(n, s0 + block))
-        dx = cx[sl, :, None] - xy[None, None, :, 0]
-        dy = cy[sl, :, None] - xy[None, None, :, 1]
-        d2 = dx * dx + dy * dy
-        near = d2 <= (3 * p.sigma_s) ** 2
-        near &= ~np.eye(n, dtype=bool)[sl, None, :]
-        gs = np.where(near, np.exp(-d2 / (2 * p.sigma_s ** 2)) / (p.sigma_s * np.sqrt(2 * np.pi)),
-                      0.0)
-        total = gs @ gd[sl]                                        # (B, C, ND) eq. 5-7 before Psi
-        values[sl] = psi(total, p.mu_psi, p.tau_psi) * cell_ok[sl, :, None]
-    # validity of whole cylinders
-    neigh = np.hypot(xy[:, None, 0] - xy[None, :, 0], xy[:, None, 1] - xy[None, :, 1])
-    count = (neigh <= p.radius + 3 * p.sigma_s).sum(axis=1) - 1
-    frac = cell_ok.sum(axis=1) / in_circle.sum()
-    valid = (frac >= p.min_vc) & (count >= p.min_m)
+        return MCCTemplate(arr, xy, ang, np.zeros(0, bool), np.zeros((0, nc * p.nd)),
+                           np.zeros((0, nc)), np.zeros((0, nc)), np.zeros(0, np.intp), ppi,
+                           disc, p)
+    near, dx, dy = _neighbours(xy, p)
+    # validity first (cells inside the enlarged convex hull, eq. 3; enough neighbours): the
+    # cells of invalid cylinders are never computed
+    cell_ok = _cells_near_hull(xy, ang, disc, p)                        # (N, NC)
+    valid = (cell_ok.sum(axis=1) / nc >= p.min_vc) & (near.sum(axis=1) >= p.min_m)
     idx = np.nonzero(valid)[0]
-    vals = values[idx].reshape(len(idx), L)
-    cv = cell_ok[idx].astype(np.float64)
-    sq = (values[idx] ** 2).sum(axis=2)
-    return MCCTemplate(arr, xy, ang, valid, vals, cv, sq, idx, ppi)
-
-
-def dot_t(a: np.ndarray, b: np.ndarray, budget: int = 200_000) -> np.ndarray:
-    """``a @ b.T`` summed over column blocks small enough for a single-threaded BLAS call.
-
-    OpenBLAS runs a product on several threads once M*N*K exceeds 262144; for the matcher's
-    small products the thread start-up and, on a busy machine, the spinning threads cost
-    several times the arithmetic. Blocks of K keep every call under that size.
-
-    Parameters
-    ----------
-    a : (M, K) float64; b : (N, K) float64.
-
-    Returns
-    -------
-    (M, N) float64.
-    """
-    step = max(1, budget // max(a.shape[0] * b.shape[0], 1))
-    out = a[:, :step] @ b[:, :step].T
-    for s in range(step, a.shape[1], step):
-        out += a[:, s:s + step] @ b[:, s:s + step].T
-    return out
+    i, j = np.nonzero(near[idx])                                        # i: position in idx
+    c, s = np.cos(ang[idx[i]]), np.sin(ang[idx[i]])
+    ddx, ddy = dx[idx[i], j], dy[idx[i], j]
+    pair, slot, weight = _spatial_contributions(c * ddx + s * ddy, -s * ddx + c * ddy, disc, p)
+    gd = _directional_contributions(ang[idx[i]], ang[j], p)            # (P, ND)
+    # total[i, cell, k] = sum over neighbours of spatial x directional weight (eq. 5-7)
+    starts = np.concatenate([[0], np.cumsum(np.bincount(pair, minlength=len(i)))])
+    spread = sparse.csc_matrix((weight, i[pair] * nc + slot, starts),
+                               shape=(len(idx) * nc, len(i)))            # (V*NC, P), by pair
+    total = (spread @ gd).reshape(len(idx), nc, p.nd)
+    ok = cell_ok[idx]
+    values = psi(total, p.mu_psi, p.tau_psi) * ok[:, :, None]
+    return MCCTemplate(arr, xy, ang, valid, values.reshape(len(idx), nc * p.nd),
+                       ok.astype(np.float64), np.einsum("vck,vck->vc", values, values), idx,
+                       ppi, disc, p)
 
 
 def local_similarity(a: MCCTemplate, b: MCCTemplate, p: MCCParams = DEFAULT_MCC) -> np.ndarray:
     """Local similarity of every pair of valid cylinders (eq. 9-10), as matrix products.
 
     Only the cells valid in both cylinders count; pairs whose directions differ by more than
-    ``delta_theta`` or with fewer than ``min_me`` matchable cells get 0.
+    ``delta_theta`` or with fewer than ``min_me`` matchable cells get 0. The four products run
+    over the disc cells, on one BLAS thread (see :mod:`core.minutiae.blas_threads`).
 
     Parameters
     ----------
-    a, b : MCCTemplate.
+    a, b : MCCTemplate (built with the same parameters).
 
     Returns
     -------
@@ -238,15 +399,27 @@ def local_similarity(a: MCCTemplate, b: MCCTemplate, p: MCCParams = DEFAULT_MCC)
     """
     if len(a) == 0 or len(b) == 0:
         return np.zeros((len(a), len(b)))
-    na2 = dot_t(a.sq_cells, b.cell_valid)                           # ||c_a|b||^2
-    nb2 = dot_t(a.cell_valid, b.sq_cells)                           # ||c_b|a||^2
-    ab = dot_t(a.values, b.values)                                  # <c_a, c_b> on common cells
-    common = dot_t(a.cell_valid, b.cell_valid)                      # matchable spatial cells
-    na, nb = np.sqrt(np.maximum(na2, 0)), np.sqrt(np.maximum(nb2, 0))
-    diff = np.sqrt(np.maximum(na2 + nb2 - 2 * ab, 0))
-    den = na + nb
-    gamma = np.where(den > 0, 1.0 - diff / np.where(den > 0, den, 1), 0.0)
-    in_circle = (np.hypot(*cell_offsets(p).T) <= p.radius).sum()
-    ok = common >= p.min_me * in_circle
-    ok &= np.abs(_dphi(a.angle[a.index][:, None], b.angle[b.index][None, :])) <= p.delta_theta
-    return np.where(ok, gamma, 0.0)
+    # Most cylinders have every disc cell valid: with the invalid cells of the others (inv),
+    # ||c_a|b||^2 = ||c_a||^2 - sq_a . inv_b, and the common cells are counted the same way.
+    pa, pb = a.partial(), b.partial()
+    inv_a, inv_b = 1.0 - a.disc_valid[pa], 1.0 - b.disc_valid[pb]
+    sq_a, sq_b = a.disc_sq.sum(axis=1), b.disc_sq.sum(axis=1)
+    n_a, n_b = a.disc_valid.sum(axis=1), b.disc_valid.sum(axis=1)
+    with single_threaded_blas():
+        ab = a.disc_values @ b.disc_values.T                        # <c_a, c_b> on common cells
+        na2 = np.repeat(sq_a[:, None], len(b), axis=1)              # ||c_a|b||^2
+        na2[:, pb] -= a.disc_sq @ inv_b.T
+        nb2 = np.repeat(sq_b[None, :], len(a), axis=0)              # ||c_b|a||^2
+        nb2[pa] -= inv_a @ b.disc_sq.T
+        common = n_a[:, None] + n_b[None, :] - len(a.disc)          # matchable spatial cells
+        common[np.ix_(pa, pb)] += inv_a @ inv_b.T
+    # the gates first; the similarity is computed for the pairs that pass them only
+    ok = common >= p.min_me * len(a.disc)
+    ok &= abs_dphi(a.angle[a.index][:, None], b.angle[b.index][None, :]) <= p.delta_theta
+    at = np.flatnonzero(ok)
+    na2, nb2 = na2.ravel()[at], nb2.ravel()[at]
+    den = np.sqrt(na2) + np.sqrt(nb2)
+    diff = np.sqrt(np.maximum(na2 + nb2 - 2 * ab.ravel()[at], 0))
+    gamma = np.zeros(ok.shape)
+    gamma.ravel()[at] = np.where(den > 0, 1.0 - diff / np.where(den > 0, den, 1), 0.0)
+    return gamma
