@@ -15,6 +15,7 @@ from typing import Any, Iterable, Mapping
 from core.capture import Capture, CaptureModality, DeviceIdentity
 from core.errors import InputError, SessionError, SessionFormatError
 from core.finger import FingerKind, FingerPosition
+from core.io.sniff import extension_problem, sniff
 
 FORMAT_NAME = "fpstation-session"
 FORMAT_VERSION = 1
@@ -28,18 +29,6 @@ CONTACT_DIR = "contact"
 SAMPLED_FRAME_COUNT = 8
 #: Extensions of contact captures that hold the whole rolling sequence as pages of one file.
 MULTIPAGE_EXTENSIONS: tuple[str, ...] = (".tif", ".tiff")
-
-# The first bytes each standard format starts with; the writer checks payloads against them.
-_MAGIC: dict[str, tuple[bytes, ...]] = {
-    ".ply": (b"ply\n", b"ply\r\n"),
-    ".png": (b"\x89PNG\r\n\x1a\n",),
-    ".jpg": (b"\xff\xd8\xff",),
-    ".jpeg": (b"\xff\xd8\xff",),
-    ".tif": (b"II*\x00", b"MM\x00*"),
-    ".tiff": (b"II*\x00", b"MM\x00*"),
-}
-_FORMAT_LABEL = {".ply": "PLY", ".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG",
-                 ".tif": "TIFF", ".tiff": "TIFF"}
 
 # One path component written by the session writer or accepted by the reader: starts with a
 # letter or digit (so never "", "." or ".."), then letters, digits, ".", "_" and "-".
@@ -199,20 +188,18 @@ def extension_of(name: str) -> str:
 
 
 def payload_problem(ext: str, data: bytes) -> str | None:
-    """Why ``data`` does not look like a file of extension ``ext``, or None if it does."""
-    magic = _MAGIC.get(ext)
-    if magic is None or any(bytes(data[:len(m)]) == m for m in magic):
-        return None
-    return (f"the payload does not look like a {_FORMAT_LABEL[ext]} file (it starts with "
-            f"{bytes(data[:8])!r})")
+    """Why ``data`` does not look like a file of extension ``ext``, or None if it does
+    (:func:`core.io.sniff.extension_problem`, the one sniffing rule of the project)."""
+    problem = extension_problem(ext, data)
+    return None if problem is None else f"the payload {problem}"
 
 
 def sniff_extension(data: bytes, allowed: Iterable[str]) -> str | None:
     """The first extension in ``allowed`` whose format signature ``data`` starts with."""
-    for ext in allowed:
-        if payload_problem(ext, data) is None and ext in _MAGIC:
-            return ext
-    return None
+    kind = sniff(data)
+    if kind is None:
+        return None
+    return next((ext for ext in allowed if ext in kind.extensions), None)
 
 
 def normalise_quality(quality: Mapping[str, Any] | None) -> dict[str, float]:

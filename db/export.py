@@ -19,19 +19,21 @@ import zipfile
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import selectinload
 
-from core.capture import sha256_bytes, sha256_file
+from core.atomic import fsync_dir
+from core.capture import sha256_bytes
 from core.errors import FpstationError
 from core.finger import FingerPosition
 from core.image import DEFAULT_PPI, FingerImage, ImageModality
 from core.minutia import Minutia
 from core.session import SessionManifest, finger_folder_name
 from db.engine import Database
+from db.blobstore import BlobNotFoundError
 from db.errors import DatabaseError
 from db.models import (RESULT_DETAILS, RESULT_FIGURES, Artifact, Blob, CaptureRecord, EnrollmentSession, Finger,
                        PipelineRun, Result, SessionFile, Subject)
@@ -62,6 +64,10 @@ class ExportFormatError(DatabaseError):
     """A folder is not a readable fpstation export."""
 
 
+class ExportIntegrityError(ExportError):
+    """A stored file the export would copy is missing or its bytes no longer match their sha256."""
+
+
 @dataclass
 class ExportOptions:
     """What to export. ``parts`` is a subset of :data:`PARTS`; ``subjects`` pseudonyms or None."""
@@ -74,6 +80,11 @@ class ExportOptions:
     anonymize_key: str | None = None
     zip: bool = False
     extractor: str = "fpstation"
+    #: Leave out stored files that are missing or damaged (listed in the summary, manifest.json
+    #: and export.json) instead of stopping with :class:`ExportIntegrityError`.
+    skip_damaged: bool = False
+    #: Folders 0750 and files 0640 (readable by the owner's group) instead of 0700 and 0600.
+    group_readable: bool = False
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -93,67 +104,148 @@ class ExportSummary:
     templates: int = 0
     extracted: int = 0
     problems: list[str] = field(default_factory=list)
+    #: Stored files left out with ``skip_damaged``: path in the export, sha256, what it is, why.
+    left_out: list[dict] = field(default_factory=list)
 
 
 # --------------------------------------------------------------------------------------------
-# Sinks: a folder or a zip file, both written so that a crash never leaves a complete-looking export.
+# Sinks: a folder or a zip file, both written under a temporary name beside --out and renamed
+# into place at the end, so that --out is either a complete export or absent.
 # --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ExportModes:
+    """Permission bits of what an export writes (folders and files; zip entries alike)."""
+
+    folder: int = 0o700
+    file: int = 0o600
+
+    @classmethod
+    def for_group(cls, group_readable: bool) -> "ExportModes":
+        return cls(0o750, 0o640) if group_readable else cls()
+
+
+def _hashing_copy(src: Path, out) -> tuple[str, int]:
+    """Copy the file at ``src`` into the open binary file ``out``; its sha256 and size."""
+    digest = hashlib.sha256()
+    size = 0
+    with open(src, "rb") as fh:
+        while block := fh.read(1 << 20):
+            digest.update(block)
+            out.write(block)
+            size += len(block)
+    return digest.hexdigest(), size
+
+
+def _output_error(out: Path, exc: OSError) -> ExportError:
+    return ExportError(f"cannot write the export at {out}: {exc.strerror or exc}"
+                       f"{' (' + str(exc.filename) + ')' if exc.filename else ''}; choose another "
+                       "--out, or a folder you may write to")
+
+
+def _temporary_sibling(out: Path, suffix: str) -> Path:
+    """``.<name>.<random><suffix>`` beside ``out`` (its parent created); private to the owner."""
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if suffix == ".partial":
+            return Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=suffix, dir=out.parent))
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=suffix, dir=out.parent)
+        os.close(fd)
+        return Path(tmp)
+    except OSError as exc:
+        raise _output_error(out, exc) from exc
+
 
 class _DirSink:
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, modes: ExportModes):
         if out.exists() and (not out.is_dir() or any(out.iterdir())):
             raise ExportError(f"{out} exists and is not an empty folder; choose a new --out")
-        self.root = out
-        out.mkdir(parents=True, exist_ok=True)
         self.final = out
+        self.modes = modes
+        self.root = _temporary_sibling(out, ".partial")
+        os.chmod(self.root, modes.folder)
+        self._folders: set[Path] = {self.root}
+
+    def _target(self, name: str) -> Path:
+        path = self.root / name
+        missing = []
+        folder = path.parent
+        while folder not in self._folders:
+            missing.append(folder)
+            folder = folder.parent
+        for folder in reversed(missing):
+            folder.mkdir(exist_ok=True)
+            os.chmod(folder, self.modes.folder)
+            self._folders.add(folder)
+        return path
+
+    def _open(self, path: Path):
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, self.modes.file)
+        os.fchmod(fd, self.modes.file)  # whatever the umask
+        return os.fdopen(fd, "wb")
 
     def write(self, name: str, data: bytes) -> None:
-        path = self.root / name
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(data)
+        with self._open(self._target(name)) as out:
+            out.write(data)
+            out.flush()
+            os.fsync(out.fileno())
 
-    def write_file(self, name: str, src: Path) -> None:
-        path = self.root / name
-        path.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, path)
+    def write_file(self, name: str, src: Path) -> tuple[str, int]:
+        with self._open(self._target(name)) as out:
+            result = _hashing_copy(src, out)
+            out.flush()
+            os.fsync(out.fileno())
+        return result
 
     def close(self, marker: bytes) -> None:
-        from core.atomic import atomic_write_bytes
-        atomic_write_bytes(self.root / MARKER, marker)   # last: its presence means complete
+        self.write(MARKER, marker)
+        fsync_dir(self.root)
+        if self.final.is_dir():  # the empty folder --out named
+            self.final.rmdir()
+        os.rename(self.root, self.final)
+        fsync_dir(self.final.parent)
 
     def abort(self) -> None:
-        pass  # a folder without export.json is incomplete (docs/formats/export.md)
+        shutil.rmtree(self.root, ignore_errors=True)
 
 
 class _ZipSink:
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, modes: ExportModes):
         self.final = out if out.suffix.lower() == ".zip" else out.with_name(out.name + ".zip")
         if self.final.exists():
             raise ExportError(f"{self.final} exists; choose a new --out")
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.final.name}.", suffix=".tmp",
-                                   dir=self.final.parent)
-        os.close(fd)
-        self.tmp = Path(tmp)
+        self.modes = modes
+        self.tmp = _temporary_sibling(self.final, ".tmp")
+        os.chmod(self.tmp, modes.file)
         self.zf = zipfile.ZipFile(self.tmp, "w", compression=zipfile.ZIP_DEFLATED,
                                   compresslevel=6, allowZip64=True)
+        self._folders: set[str] = set()
 
     def _info(self, name: str) -> zipfile.ZipInfo:
+        parts = name.split("/")[:-1]
+        for k in range(1, len(parts) + 1):  # folder entries, so that unzip applies their mode
+            folder = "/".join(parts[:k]) + "/"
+            if folder not in self._folders:
+                self._folders.add(folder)
+                entry = zipfile.ZipInfo(folder, date_time=ZIP_DATE)
+                entry.create_system = 3
+                entry.external_attr = ((0o040000 | self.modes.folder) << 16) | 0x10
+                self.zf.writestr(entry, b"")
         info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
         info.compress_type = zipfile.ZIP_DEFLATED
-        info.external_attr = 0o644 << 16
+        info.external_attr = (0o100000 | self.modes.file) << 16
         info.create_system = 3
         return info
 
     def write(self, name: str, data: bytes) -> None:
         self.zf.writestr(self._info(name), data, compresslevel=6)
 
-    def write_file(self, name: str, src: Path) -> None:
+    def write_file(self, name: str, src: Path) -> tuple[str, int]:
         info = self._info(name)
         info.file_size = src.stat().st_size
         big = info.file_size >= 1 << 31
-        with open(src, "rb") as fh, self.zf.open(info, "w", force_zip64=big) as out:
-            shutil.copyfileobj(fh, out, 1 << 20)
+        with self.zf.open(info, "w", force_zip64=big) as out:
+            return _hashing_copy(src, out)
 
     def close(self, marker: bytes) -> None:
         self.write(MARKER, marker)
@@ -161,10 +253,13 @@ class _ZipSink:
         with open(self.tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(self.tmp, self.final)
+        fsync_dir(self.final.parent)
 
     def abort(self) -> None:
         try:
             self.zf.close()
+        except Exception:  # noqa: BLE001 - the file is deleted anyway
+            pass
         finally:
             self.tmp.unlink(missing_ok=True)
 
@@ -206,30 +301,6 @@ def _to_500ppi(pixels: np.ndarray, ppi: float) -> tuple[np.ndarray, float]:
     return cv2.resize(pixels, size, interpolation=interp), scale
 
 
-def _pages(path: Path, pages: Iterable[int] | None) -> list[tuple[int | None, np.ndarray, float | None]]:
-    """Grey pixels (and stored ppi) of an image file, or of the given pages of a multi-page TIFF."""
-    from PIL import Image
-    from core.io.image_io import read_image_array
-    if not pages:
-        pixels, ppi = read_image_array(path)
-        return [(None, _grey(pixels), ppi)]
-    out = []
-    with Image.open(path) as im:
-        for page in pages:
-            im.seek(page)
-            dpi = im.info.get("dpi")
-            ppi = float(dpi[0]) if dpi and dpi[0] else None
-            out.append((page, np.asarray(im.convert("L")), ppi))
-    return out
-
-
-def _grey(pixels: np.ndarray) -> np.ndarray:
-    if pixels.ndim == 3:
-        from PIL import Image
-        return np.asarray(Image.fromarray(pixels).convert("L"))
-    return pixels
-
-
 # --------------------------------------------------------------------------------------------
 # Export
 # --------------------------------------------------------------------------------------------
@@ -245,6 +316,8 @@ class _Exporter:
         self._key = (options.anonymize_key or secrets.token_hex(32)).encode()
         self._codes: set[str] = set()
         self._code_of: dict[int, str] = {}
+        self._subject_left_out: list[dict] = []
+        self._results = 0
 
     # -- subject codes ---------------------------------------------------------------------
     def code_for(self, subject: Subject) -> str:
@@ -275,9 +348,58 @@ class _Exporter:
         sha = hashlib.sha256(data).hexdigest()
         return self._record(name, sha, len(data), row)
 
-    def emit_blob(self, name: str, sha: str, size: int, row: dict) -> dict:
-        self.sink.write_file(name, self.db.blobs.path(sha))
-        return self._record(name, sha, size, row)
+    def emit_blob(self, name: str, sha: str, size: int, row: dict, what: str) -> dict | None:
+        """Copy a stored file into the export, hashing it as it is written; None if left out.
+
+        ``what`` names the file for a person (the capture or artifact it belongs to).
+        """
+        path = self.db.blobs.path(sha)
+        if self.opt.skip_damaged:
+            problem = self.blob_problem(sha)
+            if problem is not None:
+                self.leave_out(name, sha, what, problem)
+                return None
+        try:
+            got, got_size = self.sink.write_file(name, path)
+        except FileNotFoundError:
+            raise self.damaged(sha, what, "missing") from None
+        if got != sha:
+            raise self.damaged(sha, what, f"corrupted (its bytes now hash to {got})")
+        return self._record(name, sha, got_size, row)
+
+    def blob_bytes(self, sha: str, what: str, name: str) -> bytes | None:
+        """A stored file's bytes, checked against their sha256; None if left out."""
+        try:
+            data = self.db.blobs.path(sha).read_bytes()
+        except FileNotFoundError:
+            problem = "missing"
+        else:
+            got = hashlib.sha256(data).hexdigest()
+            if got == sha:
+                return data
+            problem = f"corrupted (its bytes now hash to {got})"
+        if not self.opt.skip_damaged:
+            raise self.damaged(sha, what, problem)
+        self.leave_out(name, sha, what, problem)
+        return None
+
+    def blob_problem(self, sha: str) -> str | None:
+        try:
+            got = self.db.blobs.hash_of(sha)
+        except BlobNotFoundError:
+            return "missing"
+        return None if got == sha else f"corrupted (its bytes now hash to {got})"
+
+    def damaged(self, sha: str, what: str, problem: str) -> ExportIntegrityError:
+        return ExportIntegrityError(
+            f"stored file {sha} ({what}) is {problem}; nothing was exported. Run `fpstation db "
+            "verify` to list every damaged file and restore them from a backup or by importing "
+            "the session again, or export with --skip-damaged to leave such files out")
+
+    def leave_out(self, name: str, sha: str, what: str, problem: str) -> None:
+        entry = {"path": name, "sha256": sha, "what": what, "problem": problem}
+        self.summary.left_out.append(entry)
+        self._subject_left_out.append(entry)
 
     def _record(self, name: str, sha: str, size: int, row: dict) -> dict:
         self.summary.files += 1
@@ -289,7 +411,8 @@ class _Exporter:
     # -- the run -----------------------------------------------------------------------------
     def run(self) -> ExportSummary:
         opt = self.opt
-        self.sink = _ZipSink(opt.out) if opt.zip else _DirSink(opt.out)
+        modes = ExportModes.for_group(opt.group_readable)
+        self.sink = _ZipSink(opt.out, modes) if opt.zip else _DirSink(opt.out, modes)
         self.summary.path = self.sink.final
         work = Path(tempfile.mkdtemp(prefix="fpstation-export."))
         try:
@@ -313,13 +436,17 @@ class _Exporter:
                     self.summary.subjects += 1
                 mj.write("\n]}\n")
             hashes = {}
-            for name in ("manifest.json", "manifest.csv", "results.csv"):
-                path = work / name
-                hashes[name] = sha256_file(path)
-                self.sink.write_file(name, path)
+            names = ["manifest.json", "manifest.csv"] + (["results.csv"] if self._results else [])
+            for name in names:  # results.csv only when there are results
+                hashes[name] = self.sink.write_file(name, work / name)[0]
             marker = {**header, "subjects": self.summary.subjects, "files": self.summary.files,
                       "manifests": hashes}
+            if opt.skip_damaged:
+                marker["left_out"] = self.summary.left_out
             self.sink.close((json.dumps(marker, sort_keys=True, indent=2) + "\n").encode())
+        except OSError as exc:
+            self.sink.abort()
+            raise _output_error(self.sink.final, exc) from exc
         except BaseException:
             self.sink.abort()
             raise
@@ -362,6 +489,9 @@ class _Exporter:
                 "pipeline_runs": []}
             if not self.opt.anonymize:
                 entry["pseudonym"] = subject.pseudonym
+            self._subject_left_out = []
+            if self.opt.skip_damaged:
+                entry["left_out"] = self._subject_left_out
             for sess in sessions:
                 entry["sessions"].append(self.session_entry(s, sess, base, code))
             fingers = s.scalars(select(Finger).where(Finger.subject_id == subject_id)
@@ -397,16 +527,22 @@ class _Exporter:
         row = {"subject": code, "session": sess.uid}
         for f in files:
             blob = s.get(Blob, f.blob_sha256)
+            what = f"{f.role} file {f.path} of session {sess.uid}"
+            name = f"{folder}/{f.path}"
             if f.role == "manifest" and self.opt.anonymize:
-                manifest = SessionManifest.from_json(self.db.blobs.read_bytes(f.blob_sha256))
+                raw = self.blob_bytes(f.blob_sha256, what, name)
+                if raw is None:
+                    continue
+                manifest = SessionManifest.from_json(raw)
                 data = dataclasses.replace(manifest, operator=ANON_OPERATOR,
                                            subject_pseudonym=code).to_json()
-                rec = self.emit(f"{folder}/{f.path}", data, {**row, "item": "session-manifest",
-                                                             "format": "json"})
+                rec = self.emit(name, data, {**row, "item": "session-manifest", "format": "json"})
             else:
-                rec = self.emit_blob(f"{folder}/{f.path}", f.blob_sha256, blob.size,
+                rec = self.emit_blob(name, f.blob_sha256, blob.size,
                                      {**row, "item": f"session-{f.role}",
-                                      "format": Path(f.path).suffix.lstrip(".")})
+                                      "format": Path(f.path).suffix.lstrip(".")}, what)
+                if rec is None:
+                    continue
             out["files"].append({**rec, "role": f.role, "source_path": f.path})
         caps = s.execute(select(CaptureRecord.source_path, CaptureRecord.blob_sha256,
                                 CaptureRecord.size, CaptureRecord.source_id, CaptureRecord.step,
@@ -418,7 +554,8 @@ class _Exporter:
             self.emit_blob(f"{folder}/{path}", sha, size, {
                 **row, "finger": position, "finger_label": FingerPosition(position).label,
                 "item": "capture", "source": source_id, "step": step, "modality": modality,
-                "format": Path(path).suffix.lstrip(".")})
+                "format": Path(path).suffix.lstrip(".")},
+                f"capture {source_id} ({path}) of session {sess.uid}")
         return out
 
     def finger_entry(self, s, finger: Finger, base: str, code: str, uid_of: dict[int, str],
@@ -456,7 +593,8 @@ class _Exporter:
                            "serial": c.device_serial, "firmware": c.device_firmware,
                            "url": c.device_url},
                 "quality": c.quality})
-            stem = f"{_safe(uid)}_{_safe(c.source_id)}"
+            stem = f"{_safe(uid)}_{_safe(Path(c.source_path).stem)}"  # as the session names it
+            what = f"capture {c.source_id} ({c.source_path}) of session {uid}"
             crow = {**row, "session": uid, "source": c.source_id, "step": c.step,
                     "modality": c.modality}
             if c.modality == "contact-frame" and (c.sample_index is not None or (
@@ -464,17 +602,19 @@ class _Exporter:
                 pages = c.meta.get("_session", {}).get("sampled_pages") or None
                 for image in self.images_of(c.blob_sha256, pages, None, ImageModality.CONTACT,
                                             templates_by_capture.get(c.id), fdir, stem, crow,
-                                            impression=0):
+                                            impression=0, what=what):
                     entry["images"].append({**image, "session": uid, "capture": c.source_id,
                                             "sample_index": c.sample_index})
             if c.modality == "scan-3d" and "ply" in self.opt.parts:
                 rec = self.cloud(c.blob_sha256, c.size, c.media_type, f"{fdir}/clouds/{stem}.ply",
-                                 {**crow, "item": "cloud"})
-                entry["clouds"].append({**rec, "session": uid, "capture": c.source_id})
+                                 {**crow, "item": "cloud"}, what)
+                if rec is not None:
+                    entry["clouds"].append({**rec, "session": uid, "capture": c.source_id})
         for art in artifacts:
             if art.pipeline_run_id:
                 run_ids.add(art.pipeline_run_id)
             stem = f"artifact-{art.id}_{_safe(art.name)}"
+            what = f"artifact {art.id} {art.name!r} ({art.kind}) of finger {pos.label}"
             arow = {**row, "source": f"artifact-{art.id}", "modality": art.subtype}
             rec: dict[str, Any] = {
                 "artifact": art.id, "kind": art.kind, "subtype": art.subtype, "name": art.name,
@@ -485,9 +625,11 @@ class _Exporter:
             if "raw" in self.opt.parts:
                 ext = _EXTENSIONS.get(art.media_type, "")
                 blob = s.get(Blob, art.blob_sha256)
-                rec["file"] = self.emit_blob(f"{fdir}/artifacts/{stem}{ext}", art.blob_sha256,
-                                             blob.size, {**arow, "item": f"artifact-{art.kind}",
-                                                         "format": ext.lstrip(".")})["path"]
+                copied = self.emit_blob(f"{fdir}/artifacts/{stem}{ext}", art.blob_sha256,
+                                        blob.size, {**arow, "item": f"artifact-{art.kind}",
+                                                    "format": ext.lstrip(".")}, what)
+                if copied is not None:
+                    rec["file"] = copied["path"]
             if art.source_capture_id is not None:
                 src = s.get(CaptureRecord, art.source_capture_id)
                 rec["source_capture"] = {"session": uid_of.get(src.session_id), "id": src.source_id}
@@ -499,13 +641,14 @@ class _Exporter:
                     modality = ImageModality.OTHER
                 for image in self.images_of(art.blob_sha256, None, art.ppi, modality,
                                             templates_by_artifact.get(art.id), fdir, stem, arow,
-                                            impression=0):
+                                            impression=0, what=what):
                     entry["images"].append({**image, "artifact": art.id})
             elif art.kind == "cloud" and "ply" in self.opt.parts:
                 blob = s.get(Blob, art.blob_sha256)
                 cloud = self.cloud(art.blob_sha256, blob.size, art.media_type,
-                                   f"{fdir}/clouds/{stem}.ply", {**arow, "item": "cloud"})
-                entry["clouds"].append({**cloud, "artifact": art.id})
+                                   f"{fdir}/clouds/{stem}.ply", {**arow, "item": "cloud"}, what)
+                if cloud is not None:
+                    entry["clouds"].append({**cloud, "artifact": art.id})
         results = s.scalars(select(Result).where(Result.finger_id == finger.id)
                             .options(selectinload(Result.pipeline_run))
                             .order_by(Result.id)).all()
@@ -523,6 +666,7 @@ class _Exporter:
                                      "capture": capture, "figures": res.figures,
                                      "created_at": _iso(res.created_at)})
             run = res.pipeline_run
+            self._results += 1
             self.results_csv.writerow([
                 code, uid_of.get(res.session_id, ""), int(pos), pos.label, res.stage,
                 *["" if figures[k] is None else repr(figures[k]) for k in RESULT_FIGURES],
@@ -536,16 +680,19 @@ class _Exporter:
     # -- images, templates, clouds --------------------------------------------------------
     def images_of(self, sha: str, pages, stored_ppi: float | None, modality: ImageModality,
                   stored_template: Artifact | None, fdir: str, stem: str, row: dict,
-                  impression: int) -> list[dict]:
-        out = []
-        path = self.db.blobs.path(sha)
+                  impression: int, what: str) -> list[dict]:
+        from core.io.image_io import read_image_pages
+        data = self.blob_bytes(sha, what, f"{fdir}/images/{stem}")
+        if data is None:
+            return []
         try:
-            frames = _pages(path, pages)
-        except (FpstationError, OSError, ValueError) as exc:
+            frames = read_image_pages(data, pages, name=f"stored image {sha} ({what})")
+        except FpstationError as exc:
             problem = f"{fdir}/{stem}: the stored image {sha} cannot be read ({exc})"
             self.summary.problems.append(problem)
             return [{"name": stem, "error": problem}]
-        for page, pixels, file_ppi in frames:
+        out = []
+        for page, (pixels, file_ppi) in zip(pages or [None], frames):
             ppi = stored_ppi or file_ppi or DEFAULT_PPI
             name = stem if page is None else f"{stem}_p{page:03d}"
             pixels500, scale = _to_500ppi(pixels, ppi)
@@ -563,52 +710,70 @@ class _Exporter:
             out.append(rec)
         return out
 
-    def minutiae_for(self, pixels500, scale, modality, stored: Artifact | None) -> tuple[list, str]:
+    def minutiae_for(self, pixels500, scale, modality, stored: Artifact | None,
+                     name: str) -> tuple[list, str, int] | None:
+        """The image's minutiae, where they come from and the finger quality (0-100); None when
+        the stored template is damaged and left out."""
         if stored is not None and not stored.meta.get("page"):
             from core.templates import read_template
-            template = read_template(self.db.blobs.read_bytes(stored.blob_sha256))
+            raw = self.blob_bytes(stored.blob_sha256,
+                                  f"template artifact {stored.id} {stored.name!r}", name)
+            if raw is None:
+                return None
+            template = read_template(raw)
             factor = EXPORT_PPI / template.x_ppi if template.x_ppi else scale
+            views = template.views[:1]
             minutiae = [Minutia(m.x * factor, m.y * factor, m.direction, m.type, m.quality)
-                        for v in template.views[:1] for m in v.minutiae]
-            return minutiae, "stored"
+                        for v in views for m in v.minutiae]
+            return minutiae, "stored", (views[0].finger_quality if views else 0)
         result = self.extractor.extract(FingerImage(pixels500, EXPORT_PPI, modality))
         self.summary.extracted += 1
-        return list(result.minutiae), "extracted"
+        return list(result.minutiae), "extracted", int(round(result.quality))
 
     def templates(self, pixels500, scale, modality, stored, fdir, name, row, impression,
                   position) -> dict:
         from core.templates import TemplateFormat, template_from_minutiae, write_ansi, write_iso
         h, w = pixels500.shape
         try:
-            minutiae, origin = self.minutiae_for(pixels500, scale, modality, stored)
+            found = self.minutiae_for(pixels500, scale, modality, stored,
+                                      f"{fdir}/templates/{name}")
         except FpstationError as exc:
             problem = f"{fdir}/{name}: no minutiae ({exc})"
             self.summary.problems.append(problem)
             return {"minutiae_error": str(exc)}
+        if found is None:
+            return {}
+        minutiae, origin, quality = found
         minutiae = [m for m in minutiae if -1.0 < m.x < w and -1.0 < m.y < h]
         if len(minutiae) > 255:  # a view holds at most 255: keep the best (stable order)
             order = sorted(range(len(minutiae)), key=lambda i: (-minutiae[i].quality, i))[:255]
             minutiae = [minutiae[i] for i in sorted(order)]
-        out: dict[str, Any] = {"minutiae": len(minutiae), "minutiae_origin": origin}
+        out: dict[str, Any] = {"minutiae": len(minutiae), "minutiae_origin": origin,
+                               "finger_quality": quality}
         for part, fmt, writer in (("iso", TemplateFormat.ISO_19794_2_2005, write_iso),
                                   ("ansi", TemplateFormat.ANSI_378_2004, write_ansi)):
             if part not in self.opt.parts:
                 continue
             template = template_from_minutiae(minutiae, width=w, height=h, ppi=EXPORT_PPI,
                                               finger_position=position,
-                                              impression_type=impression, format=fmt)
+                                              impression_type=impression, finger_quality=quality,
+                                              format=fmt)
             out[part] = self.emit(f"{fdir}/templates/{name}.{part}.fmr", writer(template),
                                   {**row, "item": f"template-{part}", "format": part,
                                    "minutiae": len(minutiae)})
             self.summary.templates += 1
         return out
 
-    def cloud(self, sha: str, size: int, media: str, name: str, row: dict) -> dict:
+    def cloud(self, sha: str, size: int, media: str, name: str, row: dict,
+              what: str) -> dict | None:
         if media == "application/x-ply":
-            return self.emit_blob(name, sha, size, {**row, "format": "ply"})
+            return self.emit_blob(name, sha, size, {**row, "format": "ply"}, what)
         from core.io.pointcloud_io import parse_point_cloud, ply_bytes
         ext = {"model/stl": "stl", "application/x-xyz": "xyz"}.get(media, "ply")
-        cloud = parse_point_cloud(self.db.blobs.read_bytes(sha), ext, name=sha)
+        data = self.blob_bytes(sha, what, name)
+        if data is None:
+            return None
+        cloud = parse_point_cloud(data, ext, name=sha)
         return self.emit(name, ply_bytes(cloud), {**row, "format": "ply"})
 
 

@@ -6,13 +6,14 @@ a killed import leaves a resumable session, never a row naming a missing file (d
 from __future__ import annotations
 
 import os
+import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from sqlalchemy import delete, insert, select, update
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import DBAPIError, IntegrityError
 
 from core.capture import sha256_bytes
 from core.errors import SessionError
@@ -20,7 +21,7 @@ from core.finger import FingerPosition
 from core.session import MANIFEST_NAME, Session, read_session
 from db.blobstore import BlobStore, crash_point
 from db.engine import Database
-from db.errors import DatabaseError
+from db.errors import DatabaseError, WriteConflictError
 from db.models import (Artifact, Blob, CaptureRecord, EnrollmentSession, Finger, PendingBlob,
                        PipelineRun, Result, SessionFile, Subject, utc_now)
 
@@ -75,17 +76,53 @@ def insert_ignore(session, database: Database, table, rows: list[dict], keys: li
             session.execute(insert(table), row)
 
 
-def _retrying(action: Callable[[], Any], attempts: int = 5):
-    """Run a unit of work again when a concurrent writer made it conflict (PostgreSQL races)."""
+#: SQLSTATEs of a transaction the server rolled back to resolve a conflict between writers:
+#: deadlock detected, serialization failure. Retried; so is a unique violation (23505), which a
+#: concurrent insert of the same subject, finger or blob causes.
+RETRY_SQLSTATES = frozenset({"40P01", "40001"})
+UNIQUE_VIOLATION = "23505"
+RETRY_ATTEMPTS = 5
+#: First wait before a retry, seconds; doubled each time, with jitter (so that two writers that
+#: deadlocked do not meet again at once).
+RETRY_BACKOFF_S = 0.05
+
+
+def sqlstate(exc: BaseException) -> str | None:
+    """The SQLSTATE of a database error (psycopg 3 ``sqlstate``, psycopg 2 ``pgcode``), if any."""
+    orig = getattr(exc, "orig", None)
+    return getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
+
+
+def _conflict(exc: DBAPIError) -> bool:
+    code = sqlstate(exc)
+    if isinstance(exc, IntegrityError):
+        return code is None or code == UNIQUE_VIOLATION  # backends without SQLSTATE: retry too
+    return code in RETRY_SQLSTATES
+
+
+def _retrying(action: Callable[[], Any], attempts: int = RETRY_ATTEMPTS,
+              backoff_s: float = RETRY_BACKOFF_S, sleep: Callable[[float], None] = time.sleep):
+    """Run a unit of work again when a concurrent writer made it conflict (by SQLSTATE: see
+    :data:`RETRY_SQLSTATES`), waiting a little longer each time.
+
+    Raises
+    ------
+    WriteConflictError
+        Still conflicting after ``attempts`` tries.
+    """
     for attempt in range(attempts):
         try:
             return action()
-        except IntegrityError:
+        except DBAPIError as exc:
+            if not _conflict(exc):
+                raise
             if attempt == attempts - 1:
-                raise
-        except OperationalError as exc:
-            if "deadlock" not in str(exc).lower() or attempt == attempts - 1:
-                raise
+                first = (str(exc.orig).strip().splitlines() or [type(exc.orig).__name__])[0]
+                raise WriteConflictError(
+                    f"gave up after {attempts} attempts: concurrent writers kept conflicting "
+                    f"(SQLSTATE {sqlstate(exc) or 'unknown'}: {first}); nothing of this unit of "
+                    "work was kept; run the command again") from exc
+            sleep(backoff_s * 2 ** attempt * (0.5 + random.random()))
 
 
 def _lock_session_row(s, database: Database, session_id: int) -> EnrollmentSession:
@@ -395,6 +432,34 @@ def is_export(folder: str | os.PathLike) -> bool:
     """True when ``folder`` is an fpstation export (see docs/formats/export.md), not a session."""
     return (Path(folder) / "export.json").is_file()
 
+
+def folder_kind(folder: str | os.PathLike) -> str:
+    """``"session"`` or ``"export"``: what an import folder holds (its ``session.json`` or its
+    ``export.json``).
+
+    Raises
+    ------
+    ImportRefusedError
+        The folder does not exist, is an export that was never finished ("incomplete export":
+        export files but no ``export.json``), or is neither.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        what = "is a file" if folder.exists() else "does not exist"
+        raise ImportRefusedError(f"{folder} {what}; give the folder of a recorded session or of "
+                                 "an fpstation export")
+    if is_export(folder):
+        return "export"
+    if (folder / MANIFEST_NAME).is_file():
+        return "session"
+    if (folder / "subjects").is_dir() or (folder / "manifest.json").is_file() \
+            or folder.name.endswith(".partial"):
+        raise ImportRefusedError(
+            f"{folder} is an incomplete export: it has export files but no export.json, which an "
+            "export writes last, so the export was interrupted (or is still running); export "
+            "again and import the new folder")
+    raise ImportRefusedError(f"{folder} is neither a recorded session (no {MANIFEST_NAME}) nor an "
+                             "fpstation export (no export.json); nothing was imported")
 
 
 # --------------------------------------------------------------------------------------------

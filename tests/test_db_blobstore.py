@@ -111,6 +111,7 @@ def test_verify_command_clean_exit_zero(database, db_url, data_dir):
 
 
 def test_verify_of_an_empty_database_says_so(tmp_path):
+    (tmp_path / "nothing.sqlite3").touch()  # exists, but holds no schema
     url = f"sqlite:///{tmp_path / 'nothing.sqlite3'}"
     result = run_cli("db", "verify", "--db", url, "--data-dir", str(tmp_path))
     assert result.returncode == 1

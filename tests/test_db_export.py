@@ -154,7 +154,7 @@ def test_export_is_reproducible_folder_and_zip(database, tmp_path):
     with zipfile.ZipFile(z1) as zf:
         names = zf.namelist()
         assert names[-1] == "export.json"
-        assert set(names) == set(_tree(tmp_path / "a"))
+        assert {n for n in names if not n.endswith("/")} == set(_tree(tmp_path / "a"))
         assert zf.read("manifest.json") == (tmp_path / "a" / "manifest.json").read_bytes()
 
 
@@ -244,16 +244,16 @@ def test_export_command_and_reimport_command(db_url, data_dir, tmp_path):
     assert run_cli("import", str(folder), "--db", db_url, "--data-dir", str(data_dir)).returncode == 0
     out = tmp_path / "export"
     result = run_cli("export", "--out", str(out), "--db", db_url, "--data-dir", str(data_dir),
-                     "--zip", "--anonymize", "-q")
+                     "--zip", "--anonymize")
     assert result.returncode == 0, result.stderr
-    assert (tmp_path / "export.zip").is_file() and "1 subjects" in result.stdout
+    assert (tmp_path / "export.zip").is_file() and ": 1 subject, " in result.stdout
     result = run_cli("export", "--out", str(out), "--db", db_url, "--data-dir", str(data_dir), "-q")
     assert result.returncode == 0, result.stderr
     second = tmp_path / "second"
     result = run_cli("import", str(out), "--db", f"sqlite:///{second / 'db.sqlite3'}",
                      "--data-dir", str(second))
     assert result.returncode == 0, result.stderr
-    assert "export with 1 sessions imported" in result.stdout
+    assert "export with 1 session imported" in result.stdout
     result = run_cli("db", "verify", "--db", f"sqlite:///{second / 'db.sqlite3'}",
                      "--data-dir", str(second))
     assert result.returncode == 0, result.stdout

@@ -108,7 +108,7 @@ def test_import_command(db_url, data_dir, tmp_path):
     (folder / "session.json").write_text("{ not json")
     result = run_cli("import", str(folder), "--db", db_url, "--data-dir", str(data_dir))
     assert result.returncode == 1
-    assert result.stderr.startswith("fpstation import: error:") and "session.json" in result.stderr
+    assert "fpstation import: error:" in result.stderr and "session.json" in result.stderr
 
 
 _CONCURRENT = """

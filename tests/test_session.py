@@ -261,8 +261,10 @@ def test_writer_refuses_unsafe_filenames(tmp_path, filename):
 
 def test_writer_enforces_protocol_and_formats(tmp_path):
     w = new_writer(tmp_path / "s")
-    with pytest.raises(SessionWriteError, match="does not look like a PLY"):
+    with pytest.raises(SessionWriteError, match="holds JPEG content, not PLY"):
         w.add_capture(2, "scan-left", JPEG, device=SCANNER)
+    with pytest.raises(SessionWriteError, match="does not look like a PLY"):
+        w.add_capture(2, "scan-left", b"solid cube\n", device=SCANNER)
     with pytest.raises(SessionWriteError, match="must end in one of"):
         w.add_capture(2, "photo-left", JPEG, device=PHONE, filename="photo.bmp")
     with pytest.raises(SessionWriteError, match="unknown protocol step"):

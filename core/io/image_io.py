@@ -4,11 +4,15 @@ Resolution rules, 16-bit scaling and errors are described in ``docs/formats/imag
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import math
+import os
 import struct
+import warnings
 import zlib
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
@@ -16,6 +20,7 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 from core.atomic import atomic_write_bytes
 from core.errors import ImageError, ImageFormatError
 from core.image import MM_PER_INCH, FingerImage, ImageModality
+from core.io.sniff import HEAD_BYTES, extension_problem, sniff
 
 #: Writer format name -> (Pillow format, file extensions).
 IMAGE_FORMATS: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -32,6 +37,11 @@ _ALIASES = {"tif": "tiff", "jpg": "jpeg"}
 _PPM_STEP = MM_PER_INCH / 1000.0
 _RATIONAL_STEP = 1e-6
 _GREY_16_MODES = {"I;16", "I;16L", "I;16B", "I;16N", "I"}
+#: Largest image read, in pixels (width x height, per page); checked from the file's header
+#: before its pixels are read, so a huge (or sparse) file costs no memory.
+MAX_PIXELS = 64_000_000
+#: Largest image file read into memory: 8 bytes per pixel at MAX_PIXELS (16-bit RGBA, raw).
+MAX_FILE_BYTES = 8 * MAX_PIXELS
 
 
 # --------------------------------------------------------------------------- reading
@@ -101,33 +111,145 @@ def read_image_array(path: str | Path) -> tuple[np.ndarray, float | None]:
     return np.array(rgb, dtype=np.uint8), resolution
 
 
-def _open(path: Path) -> Image.Image:
-    """Open, fully decode (so truncation is found now) and upright an image file."""
+def read_image_pages(data: bytes, pages: Iterable[int] | None = None, *,
+                     name: str = "the image") -> list[tuple[np.ndarray, float | None]]:
+    """Grey pixels and stored resolution of an image held in memory, or of pages of a multi-page
+    TIFF (a rolling contact sequence stored as one file).
+
+    Parameters
+    ----------
+    data : the file's bytes.
+    pages : 0-based page numbers, or None for the first (only) frame, EXIF orientation applied.
+    name : how messages name the image (a path, a stored file's description).
+
+    Returns
+    -------
+    list of (pixels (H, W) uint8, ppi or None)
+        One entry per page asked for; grey and 16-bit conversions as in :func:`read_image`.
+
+    Raises
+    ------
+    ImageFormatError
+        As :func:`read_image_array`, or a page the file does not have.
+    """
+    if not pages:
+        im = _decode(data, name)
+        return [(_grey_pixels(name, im), _choose_ppi(name, im, None, None))]
+    out = []
+    im = _decode(data, name, load=False)
+    for page in pages:
+        try:
+            im.seek(page)
+            _check_size(im, name)
+            im.load()
+        except EOFError:
+            raise ImageFormatError(f"{name}: has no page {page} (pages are numbered from 0)") from None
+        except ImageFormatError:
+            raise
+        except (OSError, SyntaxError, ValueError, IndexError, TypeError, ZeroDivisionError,
+                MemoryError) as exc:
+            raise ImageFormatError(f"{name}: page {page} is truncated or corrupt ({exc})") from None
+        im.fp_tiff_tags = _tiff_tags(im)  # type: ignore[attr-defined]
+        out.append((_grey_pixels(name, im), _choose_ppi(name, im, None, None)))
+    return out
+
+
+def image_header(path: str | Path) -> tuple[int, int]:
+    """(width, height) in pixels of an image file, read from its header (the pixels are not).
+
+    Raises
+    ------
+    ImageFormatError
+        As :func:`read_image`, for what the header alone shows (empty, not an image, content
+        that does not match the extension, more than :data:`MAX_PIXELS` pixels).
+    """
+    path = Path(path)
+    with _checked_file(path) as fh:
+        im = _decode(fh, str(path), load=False)
+        return im.width, im.height
+
+
+@contextlib.contextmanager
+def _checked_file(path: Path):
+    """The open file after the checks that need no decoding: size, extension vs content."""
     try:
-        data = path.read_bytes()
+        fh = open(path, "rb")
     except OSError as exc:
         raise ImageFormatError(f"{path}: cannot read the file ({exc.strerror or exc})") from exc
-    if not data:
-        raise ImageFormatError(f"{path}: the file is empty (0 bytes), not an image")
-    if data.startswith(_PNG_SIGNATURE):
-        _check_png_chunks(path, data)
+    with fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size == 0:
+            raise ImageFormatError(f"{path}: the file is empty (0 bytes), not an image")
+        if size > MAX_FILE_BYTES:
+            raise ImageFormatError(f"{path}: the file is {size} bytes, more than any image of at "
+                                   f"most {MAX_PIXELS} pixels needs; it is not a finger image")
+        head = fh.read(HEAD_BYTES)
+        problem = extension_problem(path.suffix, head)
+        if problem:
+            if sniff(head) is None:
+                raise ImageFormatError(f"{path}: not an image file: it {problem}")
+            raise ImageFormatError(f"{path}: the file {problem}; give it the extension of its "
+                                   "format, or convert it")
+        fh.seek(0)
+        yield fh
+
+
+def _open(path: Path) -> Image.Image:
+    """Open, fully decode (so truncation is found now) and upright an image file; its size is
+    checked from the header before the pixels are read."""
+    with _checked_file(path) as fh:
+        _decode(fh, str(path), load=False)  # the header: dimensions against the limit
+        fh.seek(0)
+        try:
+            data = fh.read()
+        except OSError as exc:
+            raise ImageFormatError(f"{path}: cannot read the file ({exc.strerror or exc})") from exc
+    return _decode(data, str(path))
+
+
+def _check_size(im: Image.Image, name: str) -> None:
+    if im.width <= 0 or im.height <= 0:
+        raise ImageFormatError(f"{name}: the image has no pixels ({im.width}x{im.height})")
+    if im.width * im.height > MAX_PIXELS:
+        raise ImageFormatError(
+            f"{name}: the image is {im.width} x {im.height} pixels, more than the limit of "
+            f"{MAX_PIXELS} pixels; it is not a finger image (or resample it first)")
+
+
+def _decode(source, name: str, *, load: bool = True) -> Image.Image:
+    """Open ``source`` (bytes or a binary file) with Pillow, check its size from the header and,
+    with ``load``, decode it fully and apply the EXIF orientation."""
+    data = source if isinstance(source, (bytes, bytearray)) else None
+    if data is not None:
+        if not data:
+            raise ImageFormatError(f"{name}: the file is empty (0 bytes), not an image")
+        if data.startswith(_PNG_SIGNATURE) and load:
+            _check_png_chunks(name, data)
+        source = io.BytesIO(data)
     try:
-        im = Image.open(io.BytesIO(data))
-        im.load()
-        fmt, info, tags = im.format, dict(im.info), _tiff_tags(im)
-        im = ImageOps.exif_transpose(im) or im
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # MAX_PIXELS decides
+            im = Image.open(source)
+            _check_size(im, name)
+            if not load:
+                return im
+            im.load()
+            fmt, info, tags = im.format, dict(im.info), _tiff_tags(im)
+            im = ImageOps.exif_transpose(im) or im
+    except ImageFormatError:
+        raise
     except UnidentifiedImageError:
         raise ImageFormatError(
-            f"{path}: not an image file (not PNG, TIFF, BMP, JPEG or another format Pillow "
-            "reads); check the upload") from None
-    except Image.DecompressionBombError as exc:
-        raise ImageFormatError(f"{path}: the image is implausibly large ({exc})") from None
+            f"{name}: not an image file (not PNG, TIFF, BMP, JPEG or another format Pillow "
+            "reads)") from None
+    except Image.DecompressionBombError:
+        raise ImageFormatError(f"{name}: the image has more pixels than the limit of {MAX_PIXELS}; "
+                               "it is not a finger image (or resample it first)") from None
     except (OSError, SyntaxError, ValueError, EOFError, IndexError, TypeError,
             ZeroDivisionError, MemoryError) as exc:
         raise ImageFormatError(
-            f"{path}: the image file is truncated or corrupt ({exc}); capture or copy it again") from None
-    if im.width == 0 or im.height == 0:
-        raise ImageFormatError(f"{path}: the image has no pixels ({im.width}x{im.height})")
+            f"{name}: the image file is truncated or corrupt ({exc}); capture or copy it again") from None
+    _check_size(im, name)
     im.format, im.info = fmt, info  # exif_transpose returns a copy without them
     im.fp_tiff_tags = tags  # type: ignore[attr-defined]
     return im
@@ -136,7 +258,7 @@ def _open(path: Path) -> Image.Image:
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def _check_png_chunks(path: Path, data: bytes) -> None:
+def _check_png_chunks(path: str | Path, data: bytes) -> None:
     """Verify every PNG chunk's length and CRC up to IEND (Pillow accepts a PNG cut inside
     its last chunks). The loop runs over chunks (a handful), not pixels."""
     pos = len(_PNG_SIGNATURE)
@@ -167,7 +289,7 @@ def _tiff_tags(im: Image.Image) -> dict:
     return {k: im.tag_v2.get(k) for k in (282, 283, 296) if k in im.tag_v2}
 
 
-def _grey_pixels(path: Path, im: Image.Image) -> np.ndarray:
+def _grey_pixels(path: str | Path, im: Image.Image) -> np.ndarray:
     """(H, W) uint8 grey pixels of ``im`` (see :func:`read_image` for the conversions)."""
     mode = im.mode
     if mode == "L":
@@ -226,7 +348,7 @@ def _file_resolution(im: Image.Image) -> tuple[float, float] | None:
     return _snap(res[0], step), _snap(res[1], step)
 
 
-def _choose_ppi(path: Path, im: Image.Image, ppi, default_ppi) -> float | None:
+def _choose_ppi(path: str | Path, im: Image.Image, ppi, default_ppi) -> float | None:
     if ppi is not None:
         return _valid_ppi(ppi, "ppi")
     stored = _file_resolution(im)

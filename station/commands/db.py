@@ -15,8 +15,10 @@ def add_database_arguments(parser: argparse.ArgumentParser) -> None:
                         help="SQLAlchemy database URL (default: $FPSTATION_DB_URL, the configuration, "
                              "else SQLite in the data folder)")
     parser.add_argument("--data-dir", metavar="DIR", default=None,
-                        help="folder of the blob store and the default SQLite database "
-                             "(default: $FPSTATION_DATA_DIR, else ~/.local/share/fpstation)")
+                        help="folder of the blob store (default: $FPSTATION_DATA_DIR, else "
+                             "~/.local/share/fpstation, which also holds the default SQLite "
+                             "database; a SQLite file given by --db keeps its files in FILE.data "
+                             "beside it)")
 
 
 def register(sub) -> None:
@@ -46,10 +48,10 @@ def register(sub) -> None:
 
 def _upgrade(args: argparse.Namespace) -> int:
     from db import migrate
-    from db.engine import make_engine, resolve_data_dir, resolve_url
+    from db.engine import make_engine, resolve_location
 
-    url = resolve_url(args.db, resolve_data_dir(args.data_dir))
-    engine = make_engine(url)
+    location = resolve_location(args.db, args.data_dir)
+    engine = make_engine(location.url)
     try:
         before, after = migrate.upgrade(engine)
     finally:
@@ -62,26 +64,13 @@ def _upgrade(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from db import migrate
-    from db.engine import connect, make_engine, resolve_data_dir, resolve_url
-    from db.errors import DatabaseError
+    from db.engine import connect
     from db.verify import verify
 
-    url = resolve_url(args.db, resolve_data_dir(args.data_dir))
-    engine = make_engine(url)
-    try:
-        empty = migrate.current_revision(engine) is None
-    finally:
-        engine.dispose()
-    if empty:
-        from sqlalchemy.engine import make_url
-        raise DatabaseError(f"{make_url(url).render_as_string(hide_password=True)} holds no "
-                            "fpstation database (no schema); check --db and --data-dir, or run "
-                            "`fpstation db upgrade` to create one")
-    with connect(args.db, args.data_dir) as database:
+    with connect(args.db, args.data_dir, create=False) as database:
         if args.clean_tmp:
             removed = database.blobs.clean_tmp()
-            print(f"removed {removed} temporary files", file=sys.stderr)
+            print(f"removed {removed} temporary file{'' if removed == 1 else 's'}", file=sys.stderr)
         report = verify(database, rehash=not args.no_rehash)
     if args.json:
         json.dump(report.to_dict(), sys.stdout)
@@ -95,13 +84,15 @@ def _info(args: argparse.Namespace) -> int:
     from sqlalchemy import func, select
 
     from db import migrate
-    from db.engine import connect
+    from db.engine import connect, require_existing, resolve_location
     from db.models import (Artifact, Blob, CaptureRecord, EnrollmentSession, Finger, PipelineRun,
                            Result, Subject)
 
+    require_existing(resolve_location(args.db, args.data_dir))  # an empty schema is reported
     with connect(args.db, args.data_dir, upgrade=False) as database:
         info = {"url": database.engine.url.render_as_string(hide_password=True),
                 "data_dir": str(database.data_dir),
+                "data_dir_source": database.location.data_dir_source,
                 "schema": migrate.current_revision(database.engine),
                 "code_schema": migrate.head_revision(), "rows": {}}
         if info["schema"] is not None:
@@ -114,7 +105,7 @@ def _info(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
     else:
         print(f"database      {info['url']}")
-        print(f"data dir      {info['data_dir']}")
+        print(f"data dir      {info['data_dir']} ({info['data_dir_source']})")
         print(f"schema        {info['schema'] or 'empty (run fpstation db upgrade)'}"
               f" (this fpstation: {info['code_schema']})")
         for name, count in info["rows"].items():

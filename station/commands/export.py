@@ -28,8 +28,15 @@ def register(sub) -> None:
                         help="with --anonymize: derive the codes from this secret (same secret, "
                              "same codes) instead of at random")
     parser.add_argument("--zip", action="store_true", help="write one zip file instead of a folder")
+    parser.add_argument("--skip-damaged", action="store_true",
+                        help="leave out stored files that are missing or corrupted (listed in the "
+                             "summary, manifest.json and export.json) instead of stopping")
+    parser.add_argument("--group-readable", action="store_true",
+                        help="let the owner's group read the export (folders 0750, files 0640); "
+                             "by default it is private to you (0700, 0600)")
     add_database_arguments(parser)
-    parser.add_argument("-q", "--quiet", action="store_true", help="print only errors")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="print only warnings and errors (no progress, no summary)")
     parser.set_defaults(func=_run)
 
 
@@ -37,6 +44,7 @@ def _run(args: argparse.Namespace) -> int:
     from db.engine import connect
     from db.export import ExportOptions, export
     from station.errors import UsageError
+    from station.wording import count
 
     if args.anonymize_key and not args.anonymize:
         raise UsageError("--anonymize-key needs --anonymize")
@@ -45,17 +53,25 @@ def _run(args: argparse.Namespace) -> int:
         subjects = [p.strip() for item in args.subject for p in item.split(",") if p.strip()]
     parts = tuple(p.strip() for p in args.format.split(",") if p.strip())
     options = ExportOptions(out=args.out, subjects=subjects, parts=parts, anonymize=args.anonymize,
-                            anonymize_key=args.anonymize_key, zip=args.zip)
+                            anonymize_key=args.anonymize_key, zip=args.zip,
+                            skip_damaged=args.skip_damaged, group_readable=args.group_readable)
 
     def say(msg: str) -> None:
         if not args.quiet:
             print(f"[export] {msg}", file=sys.stderr, flush=True)
 
-    with connect(args.db, args.data_dir) as database:
+    with connect(args.db, args.data_dir, create=False) as database:
         summary = export(database, options, progress=say)
     for problem in summary.problems:
-        print(f"[export] warning: {problem}", file=sys.stderr)
-    print(f"{summary.path}: {summary.subjects} subjects, {summary.files} files "
-          f"({summary.bytes} bytes), {summary.templates} templates "
-          f"({summary.extracted} images had their minutiae extracted)")
+        print(f"fpstation export: warning: {problem}", file=sys.stderr)
+    for item in summary.left_out:
+        print(f"fpstation export: warning: left out {item['path']}: stored file {item['sha256']} "
+              f"({item['what']}) is {item['problem']}", file=sys.stderr)
+    if not args.quiet:
+        damaged = len({item["sha256"] for item in summary.left_out})
+        left = f", {count(damaged, 'damaged stored file')} left out" if damaged else ""
+        print(f"{summary.path}: {count(summary.subjects, 'subject')}, "
+              f"{count(summary.files, 'file')} ({count(summary.bytes, 'byte')}), "
+              f"{count(summary.templates, 'template')} ({count(summary.extracted, 'image')} had "
+              f"their minutiae extracted){left}")
     return 0

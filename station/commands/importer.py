@@ -1,6 +1,7 @@
 """``fpstation import FOLDER...``: ingest recorded sessions (or an fpstation export) into the database.
 
 Importing a session already imported is a no-op; an interrupted import is completed by re-running it.
+Every folder is tried: one line per folder (stdout, or an error on stderr); exit 1 if any failed.
 """
 from __future__ import annotations
 
@@ -26,25 +27,45 @@ def register(sub) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from core.errors import FpstationError
     from db.engine import connect
-    from db.importer import import_session, is_export, unwrap_scans
+    from db.importer import folder_kind, import_session, unwrap_scans
+    from station.wording import count
 
     def say(msg: str) -> None:
         if not args.quiet:
             print(f"[import] {msg}", file=sys.stderr, flush=True)
 
+    def out(msg: str) -> None:
+        if not args.quiet:
+            print(msg, flush=True)
+
+    failed = 0
     with connect(args.db, args.data_dir) as database:
-        for folder in args.folders:
-            if is_export(folder):
-                from db.export import import_export
-                summary = import_export(database, folder, progress=say)
-                print(f"{folder}: export with {summary['sessions']} sessions imported "
-                      f"({summary['results']} results, {summary['artifacts']} artifacts)")
-                continue
-            result = import_session(database, folder, progress=say)
-            print(f"{folder}: session {result.session_uid} {result.status} "
-                  f"({result.captures} captures, {result.files_written} files written)")
-            if args.unwrap:
-                counts = unwrap_scans(database, session_uid=result.session_uid, progress=say)
-                print(f"{folder}: {counts['unwrapped']} scans unwrapped, {counts['failed']} failed")
-    return 0
+        say(database.location.describe())
+        for folder in args.folders:  # one line per folder; a bad one does not stop the others
+            try:
+                if folder_kind(folder) == "export":
+                    from db.export import import_export
+                    summary = import_export(database, folder, progress=say)
+                    out(f"{folder}: export with {count(summary['sessions'], 'session')} imported "
+                        f"({count(summary['results'], 'result')}, "
+                        f"{count(summary['artifacts'], 'artifact')})")
+                    continue
+                result = import_session(database, folder, progress=say)
+                line = (f"{folder}: session {result.session_uid} {result.status} "
+                        f"({count(result.captures, 'capture')}, "
+                        f"{count(result.files_written, 'file')} written)")
+                if args.unwrap:
+                    counts = unwrap_scans(database, session_uid=result.session_uid, progress=say)
+                    line += (f"; {count(counts['unwrapped'], 'scan')} unwrapped, "
+                             f"{counts['failed']} failed")
+                out(line)
+            except FpstationError as exc:
+                failed += 1
+                print(f"fpstation import: error: {folder}: not imported: {exc}", file=sys.stderr,
+                      flush=True)
+    if failed and len(args.folders) > 1:
+        print(f"fpstation import: error: {failed} of {len(args.folders)} folders failed; the "
+              "others were imported", file=sys.stderr)
+    return 1 if failed else 0
