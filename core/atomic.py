@@ -9,6 +9,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from core.errors import OutputError
+
 TEMP_SUFFIX = ".tmp"
 FILE_MODE = 0o644
 
@@ -31,23 +33,47 @@ def fsync_dir(folder: str | Path) -> None:
 def atomic_writer(path: str | Path, mode: str = "wb"):
     """Context manager yielding a file object; on success the file appears at ``path`` whole.
 
-    On an exception the temporary file is removed and ``path`` is untouched.
+    On an exception the temporary file is removed and ``path`` is untouched. Failing to create,
+    finish or rename the file raises :class:`core.errors.OutputError` naming ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMP_SUFFIX, dir=path.parent)
+    except OSError as exc:
+        raise output_error(path, exc) from exc
     try:
         os.chmod(tmp, FILE_MODE)  # mkstemp creates 0600; data files are meant to be shared
         with os.fdopen(fd, mode) as fh:
             yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+            try:
+                fh.flush()
+                os.fsync(fh.fileno())
+            except OSError as exc:
+                raise output_error(path, exc) from exc
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise output_error(path, exc) from exc
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
     fsync_dir(path.parent)
+
+
+def output_error(path: str | Path, exc: OSError) -> OutputError:
+    """An :class:`OutputError` saying why ``path`` cannot be written, from the ``OSError``."""
+    path = Path(path)
+    reason = exc.strerror or str(exc)
+    if isinstance(exc, IsADirectoryError) or path.is_dir():
+        reason = "it is a folder"
+    elif not path.parent.is_dir():
+        reason = (f"{path.parent} is a file, not a folder" if path.parent.exists()
+                  else f"the folder {path.parent} cannot be created ({reason})")
+    error = OutputError(f"cannot write {path}: {reason}")
+    error.errno = exc.errno
+    return error
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

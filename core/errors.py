@@ -45,5 +45,10 @@ class SessionIntegrityError(SessionError):
     """A session file is missing or its content does not match the hash in the manifest."""
 
 
+class OutputError(CoreError, OSError):
+    """A file or folder cannot be written (permission, no such folder, a folder in the way, disk
+    full); the message names the path the user gave."""
+
+
 class PipelineError(CoreError):
     """A pipeline stage could not produce a result from valid input (e.g. too few minutiae)."""

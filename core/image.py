@@ -94,3 +94,18 @@ def mm_to_pixels(mm, ppi: float = DEFAULT_PPI):
 def pixels_to_mm(px, ppi: float = DEFAULT_PPI):
     """Pixels at ``ppi`` to millimetres."""
     return np.asarray(px) * MM_PER_INCH / ppi
+
+
+#: The smallest side of an image that can hold a fingerprint, inches (about 5 mm: a dozen ridges).
+MIN_FINGERPRINT_INCH = 0.2
+
+
+def too_small_for_a_fingerprint(width: int, height: int, ppi: float) -> str | None:
+    """Why a ``width`` x ``height`` pixel image at ``ppi`` is too small to hold a fingerprint
+    (a side under :data:`MIN_FINGERPRINT_INCH`), or None when it is not."""
+    if min(width, height) >= MIN_FINGERPRINT_INCH * ppi:
+        return None
+    return (f"the image is {width} x {height} pixels at {ppi:g} ppi ({width / ppi:.2f} x "
+            f"{height / ppi:.2f} inch); a fingerprint needs at least {MIN_FINGERPRINT_INCH:g} inch "
+            f"({MIN_FINGERPRINT_INCH * ppi:.0f} pixels) each way. Check the file, or its "
+            "resolution (--ppi)")

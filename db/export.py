@@ -85,6 +85,8 @@ class ExportOptions:
     skip_damaged: bool = False
     #: Folders 0750 and files 0640 (readable by the owner's group) instead of 0700 and 0600.
     group_readable: bool = False
+    #: Replace an existing export at ``out`` (only an fpstation export, once the new one is done).
+    replace: bool = False
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -147,7 +149,7 @@ def _temporary_sibling(out: Path, suffix: str) -> Path:
     """``.<name>.<random><suffix>`` beside ``out`` (its parent created); private to the owner."""
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        if suffix == ".partial":
+        if suffix in (".partial", ".old"):
             return Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=suffix, dir=out.parent))
         fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=suffix, dir=out.parent)
         os.close(fd)
@@ -156,10 +158,23 @@ def _temporary_sibling(out: Path, suffix: str) -> Path:
         raise _output_error(out, exc) from exc
 
 
+def _is_export_zip(path: Path) -> bool:
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return MARKER in zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
 class _DirSink:
-    def __init__(self, out: Path, modes: ExportModes):
+    def __init__(self, out: Path, modes: ExportModes, replace: bool):
         if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise ExportError(f"{out} exists and is not an empty folder; choose a new --out")
+            if not out.is_dir() or not (out / MARKER).is_file():
+                raise ExportError(f"{out} exists and is neither an empty folder nor an fpstation "
+                                  "export; choose a new --out")
+            if not replace:
+                raise ExportError(f"{out} holds an export; choose a new --out, or pass --force to "
+                                  "replace it")
         self.final = out
         self.modes = modes
         self.root = _temporary_sibling(out, ".partial")
@@ -200,20 +215,30 @@ class _DirSink:
     def close(self, marker: bytes) -> None:
         self.write(MARKER, marker)
         fsync_dir(self.root)
-        if self.final.is_dir():  # the empty folder --out named
-            self.final.rmdir()
+        old = None
+        if self.final.is_dir():  # the empty folder --out named, or the export it replaces
+            old = _temporary_sibling(self.final, ".old")
+            os.rmdir(old)
+            os.rename(self.final, old)
         os.rename(self.root, self.final)
         fsync_dir(self.final.parent)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
     def abort(self) -> None:
         shutil.rmtree(self.root, ignore_errors=True)
 
 
 class _ZipSink:
-    def __init__(self, out: Path, modes: ExportModes):
+    def __init__(self, out: Path, modes: ExportModes, replace: bool):
         self.final = out if out.suffix.lower() == ".zip" else out.with_name(out.name + ".zip")
         if self.final.exists():
-            raise ExportError(f"{self.final} exists; choose a new --out")
+            if not _is_export_zip(self.final):
+                raise ExportError(f"{self.final} exists and is not an fpstation export; choose a "
+                                  "new --out")
+            if not replace:
+                raise ExportError(f"{self.final} exists; choose a new --out, or pass --force to "
+                                  "replace it")
         self.modes = modes
         self.tmp = _temporary_sibling(self.final, ".tmp")
         os.chmod(self.tmp, modes.file)
@@ -412,7 +437,8 @@ class _Exporter:
     def run(self) -> ExportSummary:
         opt = self.opt
         modes = ExportModes.for_group(opt.group_readable)
-        self.sink = _ZipSink(opt.out, modes) if opt.zip else _DirSink(opt.out, modes)
+        sink = _ZipSink if opt.zip else _DirSink
+        self.sink = sink(opt.out, modes, opt.replace)
         self.summary.path = self.sink.final
         work = Path(tempfile.mkdtemp(prefix="fpstation-export."))
         try:
@@ -933,8 +959,6 @@ def import_export(database: Database, folder: str | os.PathLike,
                                  created_at=created, capture_id=cap_id,
                                  **{k: res.get(k) for k in RESULT_FIGURES + RESULT_DETAILS}))
                     summary["results"] += 1
-    say(f"{folder}: {summary['sessions']} sessions, {summary['artifacts']} new artifacts, "
-        f"{summary['results']} new results")
     return summary
 
 

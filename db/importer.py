@@ -230,8 +230,7 @@ def import_session(database: Database, folder: str | os.PathLike, *,
             return existing.id, state
 
     session_id, state = _retrying(begin)
-    if state == "already-imported":
-        say(f"session {m.session_id} is already imported; nothing to do")
+    if state == "already-imported":  # the caller reports the outcome (ImportResult.status)
         return ImportResult(m.session_id, state, len(plan.captures), 0, 0, plan.subject)
     crash_point("claimed")
 
@@ -269,7 +268,6 @@ def import_session(database: Database, folder: str | os.PathLike, *,
 
     final = _retrying(finish)
     crash_point("committed")
-    say(f"session {m.session_id}: {len(plan.captures)} captures {final}")
     return ImportResult(m.session_id, final, len(plan.captures), written, nbytes, plan.subject,
                         timing["rows"], timing["seconds"])
 

@@ -233,7 +233,7 @@ def test_subject_filter_and_errors(database, tmp_path):
     assert summary.files == summary.templates and not list((tmp_path / "one").rglob("*.png"))
     with pytest.raises(ExportError, match="no subject NOBODY"):
         export(database, ExportOptions(out=tmp_path / "none", subjects=["NOBODY"]))
-    with pytest.raises(ExportError, match="not an empty folder"):
+    with pytest.raises(ExportError, match="holds an export; choose a new --out, or pass --force"):
         export(database, ExportOptions(out=tmp_path / "one"))
     with pytest.raises(ExportError, match="unknown export format"):
         ExportOptions(out=tmp_path / "x", parts=("pdf",))

@@ -32,12 +32,14 @@ def test_demo_small_end_to_end(tmp_path, capsys):
     # ISO and ANSI templates of the 8 sampled frames and of the 2 unwrapped scans
     assert len(templates) == 2 * (8 + 2)
     assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
-    # running again replaces the previous demo output instead of failing
-    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7"]) == 0
+    # running again: refused without --force (as every --out), replaced with it
+    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7"]) == 1
+    assert "pass --force to replace it" in capsys.readouterr().err
+    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7", "--force"]) == 0
 
 
 def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     (tmp_path / "precious.txt").write_text("keep me")
-    assert main(["demo", "--out", str(tmp_path), "--profile", "small"]) == 1
+    assert main(["demo", "--out", str(tmp_path), "--profile", "small", "--force"]) == 1
     assert "not a demo output folder" in capsys.readouterr().err
     assert (tmp_path / "precious.txt").exists()

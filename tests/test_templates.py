@@ -371,7 +371,7 @@ def test_cli_show_json_and_errors(capsys):
     cut = FORMATS / "truncated" / "101_1_truncate_2_bytes.iso"
     assert cli_main(["template", "show", str(cut)]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("fpstation template: error: template is truncated")
+    assert err.startswith(f"fpstation template: error: {cut}: template is truncated")
     assert "28 were found" in err
     assert cli_main(["template", "show", "--strict", str(ISO_EXAMPLE)]) == 1
     assert "strict mode" in capsys.readouterr().err

@@ -77,7 +77,8 @@ def main(argv: list[str]) -> int:
     if argv[0] == "setup":
         return 0
     if argv[0] == "demo":
-        return subprocess.call([str(bindir / "fpstation"), "demo", *argv[1:]], cwd=ROOT)
+        # --force: the main job replaces its own previous output (never another folder)
+        return subprocess.call([str(bindir / "fpstation"), "demo", "--force", *argv[1:]], cwd=ROOT)
     return subprocess.call([str(venv_python()), "-m", "pytest", *argv[1:]], cwd=ROOT)
 
 

@@ -8,6 +8,7 @@ import contextlib
 import io
 import math
 import os
+import re
 import struct
 import warnings
 import zlib
@@ -78,7 +79,7 @@ def read_image(path: str | Path, *, ppi: float | None = None, default_ppi: float
     resolution = _choose_ppi(path, im, ppi, default_ppi)
     if resolution is None:
         raise ImageFormatError(
-            f"{path}: the file stores no resolution; pass --ppi (ppi=...) with the sensor's "
+            f"{path}: the file stores no resolution; pass --ppi with the sensor's "
             "pixels per inch, e.g. --ppi 500")
     return FingerImage(_grey_pixels(path, im), ppi=resolution, modality=modality)
 
@@ -180,9 +181,6 @@ def _checked_file(path: Path):
         size = os.fstat(fh.fileno()).st_size
         if size == 0:
             raise ImageFormatError(f"{path}: the file is empty (0 bytes), not an image")
-        if size > MAX_FILE_BYTES:
-            raise ImageFormatError(f"{path}: the file is {size} bytes, more than any image of at "
-                                   f"most {MAX_PIXELS} pixels needs; it is not a finger image")
         head = fh.read(HEAD_BYTES)
         problem = extension_problem(path.suffix, head)
         if problem:
@@ -199,6 +197,10 @@ def _open(path: Path) -> Image.Image:
     checked from the header before the pixels are read."""
     with _checked_file(path) as fh:
         _decode(fh, str(path), load=False)  # the header: dimensions against the limit
+        size = os.fstat(fh.fileno()).st_size
+        if size > MAX_FILE_BYTES:
+            raise ImageFormatError(f"{path}: the file is {size} bytes, more than any image of at "
+                                   f"most {MAX_PIXELS} pixels needs; it is not a finger image")
         fh.seek(0)
         try:
             data = fh.read()
@@ -242,9 +244,12 @@ def _decode(source, name: str, *, load: bool = True) -> Image.Image:
         raise ImageFormatError(
             f"{name}: not an image file (not PNG, TIFF, BMP, JPEG or another format Pillow "
             "reads)") from None
-    except Image.DecompressionBombError:
-        raise ImageFormatError(f"{name}: the image has more pixels than the limit of {MAX_PIXELS}; "
-                               "it is not a finger image (or resample it first)") from None
+    except Image.DecompressionBombError as exc:  # Pillow's own, far larger, limit
+        found = re.search(r"\((\d+) pixels\)", str(exc))
+        count = f"{found.group(1)} pixels" if found else "more pixels"
+        raise ImageFormatError(f"{name}: the image has {count}, more than the limit of "
+                               f"{MAX_PIXELS}; it is not a finger image (or resample it "
+                               "first)") from None
     except (OSError, SyntaxError, ValueError, EOFError, IndexError, TypeError,
             ZeroDivisionError, MemoryError) as exc:
         raise ImageFormatError(

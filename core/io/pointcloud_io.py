@@ -216,7 +216,7 @@ def _resolve_format(path: Path, fmt: str | None) -> str:
         known = ", ".join(sorted(_EXTENSION_TO_FORMAT))
         raise PointCloudFormatError(
             f"{path}: unknown point-cloud extension {path.suffix or '(none)'!r}; known: {known} "
-            "(or pass format=...)")
+            "(rename the file with the extension of its format)")
     return _EXTENSION_TO_FORMAT[ext]
 
 

@@ -13,8 +13,8 @@ from core.minutia import Minutia
 from core.templates.ansi378 import (ANSI_ANGLE_UNIT_DEG, SHORT_HEADER_SIZE,
                                     ansi_angle_to_radians, decode_ansi, radians_to_ansi_angle,
                                     read_ansi, write_ansi)
-from core.templates.errors import (TemplateError, TemplateFormatError, TemplateValueError,
-                                   TruncatedTemplateError)
+from core.templates.errors import (EmptyTemplateError, TemplateError, TemplateFormatError,
+                                   TemplateValueError, TruncatedTemplateError)
 from core.templates.iso19794_2 import (HEADER_SIZE as ISO_HEADER_SIZE, ISO_ANGLE_UNIT_DEG, Decoded,
                                        check_magic, decode_iso, finish, iso_angle_to_radians,
                                        radians_to_iso_angle, read_iso, round_half_up, write_iso)
@@ -22,7 +22,8 @@ from core.templates.model import (ExtendedDataBlock, Template, TemplateFormat, V
                                   impression_type_name, ppcm_to_ppi, ppi_to_ppcm)
 
 __all__ = [
-    "ANSI_ANGLE_UNIT_DEG", "ISO_ANGLE_UNIT_DEG", "ExtendedDataBlock", "Template", "TemplateError",
+    "ANSI_ANGLE_UNIT_DEG", "ISO_ANGLE_UNIT_DEG", "EmptyTemplateError", "ExtendedDataBlock",
+    "Template", "TemplateError",
     "TemplateFormat", "TemplateFormatError", "TemplateValueError", "TruncatedTemplateError",
     "View", "ansi_angle_to_radians", "detect_format", "impression_type_name",
     "iso_angle_to_radians", "ppcm_to_ppi", "ppi_to_ppcm", "radians_to_ansi_angle",
@@ -111,11 +112,18 @@ def read_template(source, *, tolerant: bool = True,
         The file cannot be read.
     """
     data = _load(source)
-    if format is not None:
-        decoded = _DECODERS[TemplateFormat(format)][0](data)
-    else:
-        decoded = _decode_best(data)
-    return finish(decoded, tolerant)
+    try:
+        if not data:
+            raise EmptyTemplateError(min(ISO_HEADER_SIZE, SHORT_HEADER_SIZE))
+        if format is not None:
+            decoded = _DECODERS[TemplateFormat(format)][0](data)
+        else:
+            decoded = _decode_best(data)
+        return finish(decoded, tolerant)
+    except TemplateError as exc:
+        if isinstance(source, (str, os.PathLike)):  # name the file (``match A B``: which one)
+            exc.args = (f"{os.fspath(source)}: {exc.args[0] if exc.args else exc}", *exc.args[1:])
+        raise
 
 
 def write_template(template: Template, format: TemplateFormat | None = None) -> bytes:

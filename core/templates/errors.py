@@ -39,5 +39,14 @@ class TruncatedTemplateError(TemplateFormatError):
             f"short, copy or export it again")
 
 
+class EmptyTemplateError(TruncatedTemplateError):
+    """The record has no bytes at all (a truncation to nothing: ``found`` is 0)."""
+
+    def __init__(self, expected: int) -> None:
+        super().__init__(expected, 0, "the record")
+        self.args = ("the template is empty (0 bytes), not a finger-minutiae record; the file "
+                     "was not written or was cut to nothing, copy or export it again",)
+
+
 class TemplateValueError(TemplateError):
     """A template cannot be encoded: a field is out of the range the target format allows."""

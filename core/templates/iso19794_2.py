@@ -233,7 +233,7 @@ def finish(decoded: Decoded, tolerant: bool) -> Template:
         more = f" (and {len(decoded.issues) - 1} more)" if len(decoded.issues) > 1 else ""
         raise TemplateFormatError(
             f"{template.format.value} record rejected in strict mode: {decoded.issues[0]}{more}; "
-            "a tolerant read (the default, tolerant=True) accepts it with warnings")
+            "a tolerant read (the default, without strict checking) accepts it with warnings")
     template.warnings = list(decoded.issues)
     return template
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 import time
 from itertools import combinations
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from core.finger import FingerKind
-from station.errors import UsageError
+from station.outputs import prepare_output_folder
 
 STEPS = 6
 
@@ -32,6 +31,8 @@ def register(sub) -> None:
     p.add_argument("--profile", default="full", choices=["full", "small"],
                    help="phantom profile (default full; small is quick and coarse)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if it holds a previous demo output (default: refuse)")
     p.set_defaults(func=run)
 
 
@@ -56,11 +57,9 @@ def run(args: argparse.Namespace) -> int:
     from db.models import Artifact
 
     out: Path = args.out
-    if out.exists():
-        if not (out / "demo.json").exists():
-            raise UsageError(f"{out} exists and is not a demo output folder; choose another --out")
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
+    prepare_output_folder(out, args.force, ours=lambda p: (p / "demo.json").is_file(),
+                          what="a demo output folder")
+    out.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
     t = time.perf_counter()
 

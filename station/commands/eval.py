@@ -9,6 +9,7 @@ import sys
 import time
 
 import station.evaluation
+from core.finger import FingerKind
 
 
 def _stages() -> dict:
@@ -27,10 +28,12 @@ def register(sub) -> None:
     stage_sub = parser.add_subparsers(dest="stage", metavar="STAGE", required=True)
     for name, module in _stages().items():
         p = stage_sub.add_parser(name, help=module.HELP, description=module.HELP)
-        p.add_argument("--seed", type=int, default=1, help="first phantom seed (default 1)")
-        p.add_argument("--n", type=int, default=1, help="number of phantoms: seeds S, S+1, ... (default 1)")
-        p.add_argument("--kind", default=None,
-                       help="finger kind (thumb, index, middle, ring, little); default: cycle through kinds")
+        if getattr(module, "PHANTOMS", True):  # stages on real data do not take phantom options
+            p.add_argument("--seed", type=int, default=1, help="first phantom seed (default 1)")
+            p.add_argument("--n", type=int, default=1,
+                           help="number of phantoms: seeds S, S+1, ... (default 1)")
+            p.add_argument("--kind", default=None, choices=[k.value for k in FingerKind],
+                           help="finger kind; default: cycle through kinds")
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         if hasattr(module, "add_arguments"):
             module.add_arguments(p)

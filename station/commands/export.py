@@ -31,6 +31,9 @@ def register(sub) -> None:
     parser.add_argument("--skip-damaged", action="store_true",
                         help="leave out stored files that are missing or corrupted (listed in the "
                              "summary, manifest.json and export.json) instead of stopping")
+    parser.add_argument("--force", action="store_true",
+                        help="replace --out if it holds an fpstation export (once the new one is "
+                             "complete); anything else is never replaced")
     parser.add_argument("--group-readable", action="store_true",
                         help="let the owner's group read the export (folders 0750, files 0640); "
                              "by default it is private to you (0700, 0600)")
@@ -54,7 +57,8 @@ def _run(args: argparse.Namespace) -> int:
     parts = tuple(p.strip() for p in args.format.split(",") if p.strip())
     options = ExportOptions(out=args.out, subjects=subjects, parts=parts, anonymize=args.anonymize,
                             anonymize_key=args.anonymize_key, zip=args.zip,
-                            skip_damaged=args.skip_damaged, group_readable=args.group_readable)
+                            skip_damaged=args.skip_damaged, group_readable=args.group_readable,
+                            replace=args.force)
 
     def say(msg: str) -> None:
         if not args.quiet:

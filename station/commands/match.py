@@ -12,13 +12,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from core.image import ImageModality
-from core.io.image_io import read_image
 from core.minutiae import get_extractor
 from core.minutiae.match import DEFAULT_MATCH, match
 from core.minutiae.mcc import build_template
 from core.templates import read_template
-
-TEMPLATE_SUFFIXES = {".iso", ".ansi", ".ist", ".fmr", ".min"}
+from station.finger_input import is_template, read_finger_image
 
 
 def register(sub) -> None:
@@ -37,17 +35,6 @@ def register(sub) -> None:
     parser.set_defaults(func=_run)
 
 
-def is_template(path: Path) -> bool:
-    """True when ``path`` holds a finger-minutiae record (by suffix, else by its magic)."""
-    if path.suffix.lower() in TEMPLATE_SUFFIXES:
-        return True
-    try:
-        with open(path, "rb") as fh:
-            return fh.read(4) == b"FMR\x00"
-    except OSError:
-        return False
-
-
 def load_minutiae(path: Path, ppi: float | None, modality: str):
     """Minutiae and their resolution from a template (first view) or an image.
 
@@ -59,7 +46,7 @@ def load_minutiae(path: Path, ppi: float | None, modality: str):
         template = read_template(path)
         minutiae = template.views[0].minutiae if template.views else []
         return minutiae, template.x_ppi or 500.0, "template"
-    image = read_image(path, ppi=ppi, default_ppi=500.0, modality=ImageModality(modality))
+    image = read_finger_image(path, ppi, ImageModality(modality))
     return get_extractor(keep_maps=False).extract(image).minutiae, image.ppi, "image"
 
 

@@ -11,10 +11,11 @@ import sys
 from pathlib import Path
 
 from core.image import ImageModality
-from core.io.image_io import read_image
 from core.minutia import MinutiaType
 from core.minutiae import available_extractors, get_extractor
 from core.templates import TemplateFormat, save_template, template_from_minutiae
+from station.finger_input import read_finger_image
+from station.outputs import FORCE_HELP, check_output_file
 
 FORMATS = {"iso": TemplateFormat.ISO_19794_2_2005, "ansi": TemplateFormat.ANSI_378_2004}
 
@@ -25,6 +26,7 @@ def register(sub) -> None:
     parser.add_argument("image", type=Path, metavar="IMAGE", help="PNG, TIFF, BMP or JPEG image")
     parser.add_argument("--out", type=Path, default=None, metavar="T",
                         help="template file to write (default: none, only print)")
+    parser.add_argument("--force", action="store_true", help=FORCE_HELP)
     parser.add_argument("--format", choices=sorted(FORMATS), default="iso",
                         help="template format (iso: 19794-2:2005, ansi: 378-2004; default iso)")
     parser.add_argument("--ppi", type=float, default=None,
@@ -46,8 +48,9 @@ def minutiae_to_dicts(minutiae) -> list[dict]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    image = read_image(args.image, ppi=args.ppi, default_ppi=500.0,
-                       modality=ImageModality(args.modality))
+    if args.out is not None:
+        check_output_file(args.out, args.force)
+    image = read_finger_image(args.image, args.ppi, ImageModality(args.modality))
     result = get_extractor(args.extractor, keep_maps=False).extract(image)
     if args.out is not None:
         h, w = image.shape

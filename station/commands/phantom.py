@@ -5,13 +5,14 @@ Deterministic: the same seed, kind and profile give byte-identical files (docs/p
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 import time
 from pathlib import Path
 
 from core.finger import FingerKind
+from core.session import MANIFEST_NAME
 from station.errors import UsageError
+from station.outputs import prepare_output_folder, writable_parent
 
 
 def register(sub) -> None:
@@ -29,7 +30,8 @@ def register(sub) -> None:
     p.add_argument("--pressure", type=float, default=1.0,
                    help="contact pressure relative to normal (default 1.0)")
     p.add_argument("--weak-relief", action="store_true", help="shallow ridges (about 0.015 mm)")
-    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if it holds a recorded session (default: refuse)")
     p.set_defaults(func=run)
 
 
@@ -42,10 +44,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0.2 <= args.pressure <= 3.0:
         raise UsageError("--pressure must be between 0.2 and 3.0 (1.0 is normal)")
     out: Path = args.out
-    if out.exists():
-        if not args.force:
-            raise UsageError(f"{out} exists; choose a new folder or pass --force to replace it")
-        shutil.rmtree(out)
+    prepare_output_folder(out, args.force, ours=lambda p: (p / MANIFEST_NAME).is_file(),
+                          what="a recorded session")
+    writable_parent(out / MANIFEST_NAME)
     start = time.perf_counter()
     profile = FULL if args.profile == "full" else SMALL
     print(f"simulating {args.kind} finger, seed {args.seed}, {args.profile} profile ...",

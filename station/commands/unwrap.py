@@ -15,7 +15,9 @@ import numpy as np
 
 from core.atomic import atomic_write_bytes
 from core.npzfile import npz_bytes
+from core.errors import CoreError
 from station.errors import UsageError
+from station.outputs import FORCE_HELP, check_output_file
 
 #: Sidecar format: arrays ``mask`` (H, W) bool, ``position_map`` (H, W, 3) float32 mm (NaN
 #: outside the mask; in the scan's frame), ``normal_map`` (H, W, 3) float32, ``ppi`` (1,)
@@ -40,6 +42,7 @@ def register(sub) -> None:
     p.add_argument("--equalize", choices=("hist", "clahe", "none"), default="hist",
                    help="contrast enhancement (default: histogram equalisation)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.set_defaults(func=run)
 
 
@@ -80,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: use a .png, .tif or .bmp file name")
     if not out.parent.exists():
         raise UsageError(f"--out {out}: folder {out.parent} does not exist")
+    for path in [out, sidecar_path(out)] + ([view_path(out), sidecar_path(view_path(out))]
+                                            if args.view else []):
+        check_output_file(path, args.force)
     if not (args.ppi > 0 and np.isfinite(args.ppi)):
         raise UsageError(f"--ppi must be a positive number, got {args.ppi}")
     if not (args.radius > 0 and np.isfinite(args.radius)):
@@ -87,8 +93,12 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     cloud = read_point_cloud(args.scan)
     t1 = time.perf_counter()
-    rendering = generic_view(cloud, frame=args.frame, radius_mm=args.radius, ppi=args.ppi,
-                             equalize=args.equalize)
+    try:
+        rendering = generic_view(cloud, frame=args.frame, radius_mm=args.radius, ppi=args.ppi,
+                                 equalize=args.equalize)
+    except CoreError as exc:  # name the scan: the pipeline's message is about its points
+        exc.args = (f"{args.scan}: {exc}",)
+        raise
     t2 = time.perf_counter()
     uw = rendering.unwrapped
     _write(out, uw.image, rendering, {"source_col": uw.source_col, "source_row": uw.source_row,

@@ -2,7 +2,8 @@
 
 A stage module defines ``NAME`` (the stage word), ``HELP`` (one line), optionally
 ``add_arguments(parser)`` for its own options, and ``run(args, progress) -> dict`` returning the
-figures (JSON-ready: numbers, lists, strings). Common options are ``--seed``, ``--n``, ``--kind``.
+figures (JSON-ready: numbers, lists, strings). Stages on phantoms get the common options
+``--seed``, ``--n``, ``--kind``; a stage on real data sets ``PHANTOMS = False`` and gets none.
 """
 
 from collections.abc import Iterator

@@ -23,6 +23,8 @@ from core.minutiae.metrics import eer, fmr100, fnmr_at_fmr
 DET_FMR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 
 NAME = "fvc"
+#: Real data: no --seed, --n, --kind (see station.evaluation).
+PHANTOMS = False
 HELP = "FVC protocol (EER, FMR100) of the minutiae extractor and MCC matcher on a DB*_B folder"
 
 _NAME_RE = re.compile(r"^(\d+)_(\d+)\.(tif|tiff|png|bmp)$", re.IGNORECASE)

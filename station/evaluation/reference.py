@@ -19,6 +19,8 @@ from core.minutia import angle_difference, direction_from_vector, direction_vect
 from station.evaluation.extract import TOLERANCE_DEG, TOLERANCE_PX, count_matches
 
 NAME = "reference"
+#: Real data: no --seed, --n, --kind (see station.evaluation).
+PHANTOMS = False
 HELP = "precision and recall of our minutiae against reference templates (e.g. SecuGen's)"
 #: Image suffixes looked for next to each template's name.
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".bmp")

@@ -5,11 +5,9 @@ polarity and contrast, distances between true minutiae against true geodesics, a
 """
 from __future__ import annotations
 
-import importlib.util
 import time
 from functools import lru_cache
 from math import gcd
-from pathlib import Path
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -69,16 +67,10 @@ def phantom_scans(seed: int, kind, spacing_mm: float | None = None,
     return surface, surface.minutiae_3d(), scans
 
 
-@lru_cache(maxsize=1)
 def _literal():
-    """``literal_local_depth`` from benchmarks/unwrap.py (the reference lives outside core/)."""
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "unwrap.py"
-    if not path.exists():
-        raise FileNotFoundError(f"{path} (the literal Alg. 1 reference) is missing from this checkout")
-    spec = importlib.util.spec_from_file_location("_fpstation_benchmark_unwrap", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.literal_local_depth
+    """The literal Alg. 1 reference (station.evaluation._literal_depth, part of the package)."""
+    from station.evaluation._literal_depth import literal_local_depth
+    return literal_local_depth
 
 
 # ---------------------------------------------------------------------------- geodesics
