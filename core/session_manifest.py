@@ -122,6 +122,13 @@ def sample_indices(frame_count: int, count: int = SAMPLED_FRAME_COUNT) -> list[i
     if frame_count < count or count < 1:
         raise SessionError(f"a rolling sequence of {frame_count} frames cannot give {count} "
                            "sampled frames; record a longer roll")
+    return uniform_indices(frame_count, count)
+
+
+def uniform_indices(frame_count: int, count: int) -> list[int]:
+    """``floor(i * (n - 1) / (count - 1) + 0.5)`` for i = 0 .. count - 1: the one rounding rule
+    of frame sampling (halves round up), without :func:`sample_indices`' length check (a sequence
+    shorter than ``count`` repeats frames)."""
     if count == 1:
         return [0]
     return [math.floor(i * (frame_count - 1) / (count - 1) + 0.5) for i in range(count)]

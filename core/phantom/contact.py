@@ -42,8 +42,10 @@ def depth_from_pressure(pressure: float) -> float:
 
 
 def sampled_indices(n_frames: int, n_sampled: int = 8) -> np.ndarray:
-    """Frames sampled uniformly from a sequence: ``rint(linspace(0, n - 1, n_sampled))``."""
-    return np.rint(np.linspace(0, n_frames - 1, n_sampled)).astype(np.int64)
+    """Frames sampled uniformly from a sequence, by the recorder's rounding rule
+    (:func:`core.session_manifest.uniform_indices`, one rule for both)."""
+    from core.session_manifest import uniform_indices
+    return np.array(uniform_indices(n_frames, n_sampled), dtype=np.int64)
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 from core.errors import InputError
 from core.minutia import MinutiaType
+from core.minutiae.detect import crossing_number
 from core.phantom.orientation import orientation_field, smooth_random_field
 
 __all__ = [
@@ -498,19 +499,6 @@ def _normalise_amplitude(resp: np.ndarray, period_px: float) -> np.ndarray:
 # minutiae
 
 
-def _crossing_number(skel: np.ndarray) -> np.ndarray:
-    """(H, W) int crossing number of a 0/1 skeleton (0 off the skeleton)."""
-    s = np.pad(skel.astype(np.int8), 1)
-    h, w = skel.shape
-    # neighbours in circular order
-    offs = [(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)]
-    nb = [s[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] for dr, dc in offs]
-    cn = np.zeros((h, w), np.int16)
-    for i in range(8):
-        cn += np.abs(nb[i] - nb[(i + 1) % 8])
-    return np.where(skel > 0, cn // 2, 0)
-
-
 def extract_minutiae(binary: np.ndarray, orientation: np.ndarray, period_px: np.ndarray, *,
                      border_px: float, thinning: int = cv2.ximgproc.THINNING_ZHANGSUEN,
                      clean: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -534,7 +522,7 @@ def extract_minutiae(binary: np.ndarray, orientation: np.ndarray, period_px: np.
     """
     b = np.ascontiguousarray(binary, dtype=np.uint8) * 255
     skel = (cv2.ximgproc.thinning(b, thinningType=thinning) > 0)
-    cn = _crossing_number(skel)
+    cn = crossing_number(skel)  # the extractor's own (core.minutiae.detect): one definition
     h, w = skel.shape
     cols, rows, types = [], [], []
     for code, val in ((MinutiaType.ENDING, 1), (MinutiaType.BIFURCATION, 3)):

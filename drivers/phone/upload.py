@@ -25,12 +25,14 @@ import warnings
 from dataclasses import dataclass, field
 from typing import BinaryIO, Iterable
 
+from core.io.image_io import MAX_PIXELS
 from drivers.errors import ProtocolError
 
 #: Default size limit of one upload request body, in bytes (a 12 MP phone JPEG is 3-8 MB).
 DEFAULT_MAX_BYTES = 25 * 1024 * 1024
-#: Default limit on decoded pixels (width x height) of an accepted image (decompression bombs).
-DEFAULT_MAX_PIXELS = 64_000_000
+#: Default limit on decoded pixels (width x height) of an accepted image (decompression bombs):
+#: the image reader's (core.io.image_io.MAX_PIXELS).
+DEFAULT_MAX_PIXELS = MAX_PIXELS
 #: Name of the form field that carries the photo.
 PHOTO_FIELD = "photo"
 
@@ -538,14 +540,13 @@ class ImageInfo:
 
 
 def sniff_kind(data: bytes) -> ImageKind | None:
-    """The image kind named by the magic bytes, or None."""
-    if data[:3] == b"\xff\xd8\xff":
-        return JPEG
-    if data[:8] == b"\x89PNG\r\n\x1a\n":
-        return PNG
-    if len(data) >= 12 and data[4:8] == b"ftyp":
-        return HEIC
-    return None
+    """The image kind named by the magic bytes (:func:`core.io.sniff.sniff`, the project's one
+    table), or None when they name no kind the endpoint takes."""
+    from core.io import sniff
+    found = sniff.sniff(data)
+    if found is sniff.ISOBMFF and len(data) < 12:
+        return None
+    return {sniff.JPEG: JPEG, sniff.PNG: PNG, sniff.ISOBMFF: HEIC}.get(found)
 
 
 def _describe(data: bytes) -> str:
@@ -558,9 +559,12 @@ def _describe(data: bytes) -> str:
         return "a program"
     if head[:4] == b"%PDF":
         return "a PDF document"
-    if head[:4] in (b"GIF8",) or head[:2] == b"BM" or head[:4] in (b"II*\x00", b"MM\x00*") \
-            or head[:4] == b"RIFF":
-        return "an image format the station does not take (GIF, BMP, TIFF or WebP)"
+    from core.io import sniff
+    other = sniff.sniff(data)
+    if other is not None and other is not sniff.PLY:
+        return f"a {other.label} image, a format the station does not take from a phone"
+    if head[:4] in (b"GIF8",) or head[:4] == b"RIFF":
+        return "an image format the station does not take (GIF or WebP)"
     return f"unknown content starting with {head[:8].hex(' ')}"
 
 
