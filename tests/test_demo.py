@@ -20,7 +20,13 @@ def test_demo_small_end_to_end(tmp_path, capsys):
     assert summary["import"] == "imported"
     # every sampled frame and both unwrapped scans gave minutiae
     assert len(summary["minutiae"]) == 8 + 2 and min(summary["minutiae"].values()) > 10
-    assert 0.0 < summary["genuine_score_contact_median"] <= 1.0
+    # genuine scores against floors well above impostors: this finger's unwrapped scans against
+    # another phantom's frames score 0.016-0.020; measured here: contact-contact median 0.068,
+    # unwrapped vs contact 0.143 and 0.124 (seed 7, small profile)
+    assert 0.04 < summary["genuine_score_contact_median"] <= 1.0
+    cross = summary["genuine_score_unwrapped_vs_contact"]
+    assert set(cross) == {"unwrapped-scan-left", "unwrapped-scan-right"}
+    assert min(cross.values()) > 0.06
     for step in ("scan-left", "scan-right"):
         assert (out / "images" / f"unwrapped-{step}.png").stat().st_size > 1000
     database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")

@@ -30,6 +30,8 @@ def test_eval_extract_small_phantom(capsys):
     fig = json.loads(capsys.readouterr().out)
     assert fig["contact_images"] == 8 and fig["unwrapped_images"] == 2
     assert fig["contact_true"] > 8 * 20
-    # most extracted contact minutiae are true ones (the full-profile figures are in the docs)
-    assert fig["contact_precision"] >= 0.8 and 0.3 <= fig["contact_recall"] <= 1.0
-    assert 0.0 <= fig["unwrapped_precision"] <= 1.0 and 0.0 <= fig["unwrapped_recall"] <= 1.0
+    # most extracted minutiae are true ones and most true ones are found (small profile, seed 2:
+    # contact 0.99 / 0.90, unwrapped 0.76 / 0.82; full-profile figures in docs/pipeline/minutiae.md)
+    assert fig["contact_precision"] >= 0.85 and fig["contact_recall"] >= 0.75
+    assert fig["unwrapped_true"] > 2 * 60
+    assert fig["unwrapped_precision"] >= 0.6 and fig["unwrapped_recall"] >= 0.65

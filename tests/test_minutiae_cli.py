@@ -1,6 +1,7 @@
 """The ``fpstation minutiae``, ``fpstation match`` and ``fpstation eval fvc`` commands.
 
-Run through station.cli.main on real FVC2002 prints (a few images, to stay fast).
+Run through station.cli.main on real FVC2002 prints (a few images, to stay fast); the tests of bad
+input need no data and always run.
 """
 from __future__ import annotations
 
@@ -16,9 +17,16 @@ from station.evaluation.fvc import fvc_files, protocol_pairs
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "fvc2002"
 DB1 = DATA / "DB1_B"
-pytestmark = pytest.mark.skipif(not DB1.is_dir(), reason="FVC2002 data not present")
+needs_fvc = pytest.mark.skipif(not DB1.is_dir(), reason="FVC2002 data not present")
 
 
+def _ridges(size: int = 200) -> np.ndarray:
+    y, x = np.mgrid[0:size, 0:size].astype(float)
+    img = 127 + 100 * np.cos((x + 6 * np.sin(y / 23.0)) * 2 * np.pi / 9.0)
+    return img.astype(np.uint8)
+
+
+@needs_fvc
 def test_minutiae_writes_an_iso_template_that_reads_back(tmp_path, capsys):
     out = tmp_path / "t.iso"
     assert main(["minutiae", str(DB1 / "101_1.tif"), "--out", str(out), "--json"]) == 0
@@ -30,6 +38,7 @@ def test_minutiae_writes_an_iso_template_that_reads_back(tmp_path, capsys):
     assert info["reason"] is None and len(info["minutiae"]) == info["count"]
 
 
+@needs_fvc
 def test_minutiae_ansi_and_plain_output(tmp_path, capsys):
     out = tmp_path / "t.ansi"
     assert main(["minutiae", str(DB1 / "101_2.tif"), "--out", str(out), "--format", "ansi"]) == 0
@@ -37,6 +46,7 @@ def test_minutiae_ansi_and_plain_output(tmp_path, capsys):
     assert read_template(out).format == TemplateFormat.ANSI_378_2004
 
 
+@needs_fvc
 def test_match_images_and_templates(tmp_path, capsys):
     tpl = tmp_path / "a.iso"
     main(["minutiae", str(DB1 / "101_1.tif"), "--out", str(tpl)])
@@ -55,11 +65,17 @@ def test_bad_files_are_reported_not_crashed(tmp_path, capsys):
     bad.write_text("not an image")
     assert main(["minutiae", str(bad)]) == 1
     assert "not an image" in capsys.readouterr().err
+    from PIL import Image
+    good = tmp_path / "finger.png"
+    Image.fromarray(_ridges()).save(good, dpi=(500, 500))
     trunc = tmp_path / "t.iso"
     trunc.write_bytes(b"FMR\x00 20\x00\x00\x00")
-    assert main(["match", str(trunc), str(DB1 / "101_1.tif")]) == 1
+    assert main(["match", str(trunc), str(good)]) == 1
+    err = capsys.readouterr().err
+    assert f"{trunc}: template is truncated" in err and str(good) not in err
 
 
+@needs_fvc
 def test_fvc_protocol_counts_on_db1_b():
     groups = fvc_files(DB1)
     genuine, impostor, cross = protocol_pairs(groups)
@@ -70,6 +86,7 @@ def test_fvc_protocol_counts_on_db1_b():
     assert set(impostor.ravel()) == {8 * k for k in range(10)}   # the first impressions
 
 
+@needs_fvc
 def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     for f in (101, 102, 103):
         for i in (1, 2, 3):
@@ -78,8 +95,11 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     out = capsys.readouterr()
     fig = json.loads(out.out)
     assert (fig["genuine"], fig["impostor"], fig["impostor_cross"]) == (9, 3, 27)
+    # three easy fingers: every genuine pair but at most one (of 9) beats every impostor (a
+    # matcher that cannot tell fingers apart would give about 0.5)
     for key in ("eer", "fmr100", "eer_cross", "fmr100_cross"):
-        assert 0 <= fig[key] <= 1
+        assert 0 <= fig[key] <= 1 / 9 + 1e-9, (key, fig[key])
+        assert 0 <= fig["lsa-r"][key] <= 1 / 9 + 1e-9, (key, fig["lsa-r"][key])
     assert fig["empty_templates"] == 0 and fig["extract_ms_mean"] > 0 and fig["match_ms_mean"] > 0
     assert fig["score"] == "lss-r" and "lsa-r" in fig and "[eval]" in out.err
     det = fig["det_cross"]

@@ -58,17 +58,30 @@ def test_extraction_is_deterministic(result_101_1):
     assert again.minutiae == result_101_1.minutiae
 
 
+def _gradient_orientation(pixels: np.ndarray, block: int = 17) -> np.ndarray:
+    """Ridge orientation (image angle mod pi) by the textbook gradient structure tensor, made
+    here from the raw pixels: independent of the extractor's own orientation estimate."""
+    import cv2
+    g = cv2.GaussianBlur(pixels.astype(np.float32), (0, 0), 1.5)
+    gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)
+    k = (block, block)
+    gxx, gyy, gxy = (cv2.boxFilter(a, -1, k) for a in (gx * gx, gy * gy, gx * gy))
+    return (0.5 * np.arctan2(2 * gxy, gxx - gyy) + np.pi / 2) % np.pi   # ridges across gradients
+
+
 @needs_data
 def test_minutia_directions_follow_the_ridge_flow(result_101_1):
-    """Each direction is parallel (mod pi) to the orientation field at the minutia."""
+    """Each direction is parallel (mod pi) to the ridge flow measured independently at the
+    minutia (101_1: median 1.5 degrees, 90th percentile 4 degrees; random would be 45 / 81)."""
     r = result_101_1
-    theta = r.orientation
+    theta = _gradient_orientation(fvc("101_1").pixels)
     errs = []
     for m in r.minutiae:
         image_angle = -m.direction                  # core.minutia convention -> image angle
         t = theta[int(m.y), int(m.x)]
         errs.append(abs((image_angle - t + np.pi / 2) % np.pi - np.pi / 2))
-    assert np.median(np.rad2deg(errs)) < 10
+    assert len(errs) >= 12
+    assert np.median(np.rad2deg(errs)) < 10 and np.percentile(np.rad2deg(errs), 90) < 25
 
 
 @needs_data
@@ -155,11 +168,18 @@ def test_huge_image_is_refused_quickly_with_a_typed_error():
         get_extractor().extract(FingerImage(px))
 
 
-def test_noise_image_does_not_crash():
+def test_noise_is_rated_far_below_a_ridge_pattern():
+    """Noise has no ridges: its quality is far below a ridge pattern's (noise 8-9, ridges 99)
+    and it gives few minutiae, or none with a reason."""
     rng = np.random.default_rng(3)
-    r = get_extractor().extract(FingerImage(rng.integers(0, 256, (200, 200), dtype=np.uint8)))
-    assert isinstance(r.minutiae, list)
-    assert r.minutiae == [] or r.reason is None
+    extractor = get_extractor()
+    noise = extractor.extract(FingerImage(rng.integers(0, 256, (200, 200), dtype=np.uint8)))
+    y, x = np.mgrid[0:200, 0:200].astype(float)
+    ridges = np.clip(127 + 100 * np.cos((x + 6 * np.sin(y / 23.0)) * 2 * np.pi / 9.0), 0, 255)
+    clean = extractor.extract(FingerImage(ridges.astype(np.uint8)))
+    assert noise.quality < 30 < 70 < clean.quality
+    assert len(noise.minutiae) < 20
+    assert noise.minutiae or noise.reason
 
 
 def test_non_image_file_is_a_typed_error(tmp_path):

@@ -139,8 +139,21 @@ def test_both_consolidations_and_their_guards():
     r, c = initial_pairs(g, "lsa-r")
     assert len(set(r)) == len(r) and len(set(c)) == len(c)
     r2, c2 = initial_pairs(g, "lss-r")
-    assert len(r2) <= min(g.shape)
-    assert 0 <= lss_r(ta, tb, g) <= 1 and 0 <= lsa_r(ta, tb, g) <= 1
+    # LSS: the min(n_A, n_B) largest cells (found here by a plain sort)
+    order = np.argsort(-g, axis=None, kind="stable")[:min(g.shape)]
+    expected = {divmod(int(k), g.shape[1]) for k in order if g.flat[k] > 0}
+    assert set(zip(r2.tolist(), c2.tolist())) == expected
+    # LSA: the one-to-one assignment of largest total, against brute force on a small matrix
+    import itertools
+    small = np.array([[0.9, 0.8, 0.0], [0.85, 0.1, 0.2], [0.0, 0.7, 0.6], [0.3, 0.0, 0.5]])
+    best = max(sum(small[i, j] for i, j in zip(rows, range(3)))
+               for rows in itertools.permutations(range(4), 3))
+    r3, c3 = initial_pairs(small, "lsa-r")
+    assert small[r3, c3].sum() == pytest.approx(best) and best == pytest.approx(0.85 + 0.8 + 0.6)
+    # a template against itself scores about 1, against an unrelated one about 0 (both scores)
+    assert lss_r(ta, tb, g) < 0.1 and lsa_r(ta, tb, g) < 0.1
+    gaa = local_similarity(ta, ta)
+    assert lss_r(ta, ta, gaa) > 0.95 and lsa_r(ta, ta, gaa) > 0.95
     with pytest.raises(InputError):
         relaxed_score(ta, tb, g, replace(DEFAULT_MATCH, consolidation="nope"))
     assert match([], b).score == 0.0 and len(match([], b).pairs) == 0

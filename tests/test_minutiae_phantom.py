@@ -11,7 +11,7 @@ from core.image import FingerImage, ImageModality
 from core.minutia import angle_difference, minutiae_to_array
 from core.minutiae import get_extractor
 
-phantom = pytest.importorskip("core.phantom.pattern")
+import core.phantom.pattern as phantom   # our own module: an import error is a failure
 
 
 @pytest.fixture(scope="module")

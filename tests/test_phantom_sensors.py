@@ -28,7 +28,8 @@ def test_simulate_finger_returns_every_capture_with_its_names(finger):
     assert [p.name for p in finger.photos] == ["photo-frontal", "photo-left", "photo-right"]
     c = finger.contact
     assert c.frames.shape == (SMALL.contact_frames, 640, 640) and c.frames.dtype == np.uint8
-    assert np.array_equal(c.sampled, np.rint(np.linspace(0, SMALL.contact_frames - 1, 8)).astype(int))
+    assert SMALL.contact_frames == 10
+    assert c.sampled.tolist() == [0, 1, 3, 4, 5, 6, 8, 9]      # i * 9 / 7 rounded, by hand
     assert set(c.uw_maps) >= set(int(i) for i in c.sampled)
     assert c.ppi == 500 and c.pressure == 1.0
     assert 0.03 <= finger.relief_mm <= 0.08
@@ -400,4 +401,6 @@ def test_elastic_distortion_is_small_smooth_and_zero_at_the_first_contact():
 
 def test_sampled_indices_are_uniform():
     assert list(sampled_indices(80)) == [0, 11, 23, 34, 45, 56, 68, 79]
-    assert list(sampled_indices(24)) == list(np.rint(np.linspace(0, 23, 8)).astype(int))
+    # i * 23 / 7 = 0, 3.29, 6.57, 9.86, 13.14, 16.43, 19.71, 23 rounded by hand
+    assert list(sampled_indices(24)) == [0, 3, 7, 10, 13, 16, 20, 23]
+    assert list(sampled_indices(6, 3)) == [0, 3, 5]              # 2.5 rounds up

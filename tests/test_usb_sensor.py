@@ -409,17 +409,21 @@ def libusb_context():
     """libusb's context (its eventfd, timerfd, netlink socket) is a process-wide singleton that
     pyusb keeps: made once here, before the per-test descriptor snapshot."""
     from drivers.usb_sensor.adapter import _default_backend
-    try:
-        return _default_backend()
-    except Exception:  # noqa: BLE001 - no libusb at all: the test checks that case too
-        return None
+    return _default_backend()   # libusb-package is a dependency: it must load
 
 
 def test_real_libusb_without_the_sensor_is_unavailable(libusb_context):
-    """The default backend (libusb through libusb-package): no sensor here, a typed error."""
-    with pytest.raises(DeviceUnavailableError):
+    """The default backend (libusb through libusb-package) loads; the sensor asked for is not
+    on the bus: a typed error; detection lists only sensors of the known ids (none on CI)."""
+    assert libusb_context is not None, "libusb did not load (libusb-package is a dependency)"
+    with pytest.raises(DeviceUnavailableError, match="serial=none|none"):
         UsbContactSensor("usb://1209:7f01?serial=none").open()
-    assert isinstance(detect(), list)
+    from drivers.usb_sensor.adapter import KNOWN_IDS
+    known = {f"usb://{vid:04x}:{pid:04x}" for vid, pid in KNOWN_IDS}
+    found = detect()
+    assert all(d.url.split("?")[0] in known and d.serial != "none" for d in found), found
+    if not os.environ.get("FPSTATION_USB_SENSOR_ATTACHED"):
+        assert found == []      # a CI machine has no sensor plugged in
 
 
 def test_detect_lists_the_emulated_sensor():
