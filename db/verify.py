@@ -35,7 +35,8 @@ class VerifyReport:
                     or self.dangling_rows)
 
     def lines(self, limit: int = 20) -> list[str]:
-        out = [f"checked {self.checked} files ({self.bytes_checked} bytes)"]
+        out = [f"checked {self.checked} file{'' if self.checked == 1 else 's'} "
+               f"({self.bytes_checked} byte{'' if self.bytes_checked == 1 else 's'})"]
 
         def section(title: str, items: list[str], hint: str = "") -> None:
             if not items:

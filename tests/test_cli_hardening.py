@@ -135,6 +135,17 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path):
     assert not (tmp_path / "p").exists()
 
 
+def test_ctrl_c_while_the_commands_load_is_one_line_too(monkeypatch):
+    import station.cli
+
+    def interrupted():
+        raise KeyboardInterrupt   # as if Ctrl-C came while the command modules are imported
+
+    monkeypatch.setattr(station.cli, "build_parser", interrupted)
+    result = cli("export", "--out", "x")
+    assert result.returncode == 130 and result.stderr == "fpstation export: interrupted\n"
+
+
 # ------------------------------------------------------------------ 7: messages name their file
 
 def test_match_says_which_template_is_truncated_or_empty(tmp_path, finger_png):
@@ -293,6 +304,13 @@ def test_quiet_plurals_and_one_line_per_result(tmp_path):
     assert cli("export", "--out", str(tmp_path / "e2"), "--db", url, "--format", "raw",
                    "-q").stdout == ""
     assert cli("import", str(folder), "--db", url, "-q").stdout == ""
+    from core.minutia import Minutia, MinutiaType
+    from core.templates import template_from_minutiae, write_iso
+    one = tmp_path / "one.iso"
+    one.write_bytes(write_iso(template_from_minutiae([Minutia(10, 20, 0.5, MinutiaType.ENDING, 50)],
+                                                     width=300, height=300)))
+    shown = cli("template", "show", str(one)).stdout
+    assert "1 view, 1 minutia\n" in shown and ", 1 minutia\n" in shown.split("view 1:")[1]
 
 
 def test_exported_frames_keep_their_session_names_and_no_empty_results_csv(tmp_path):

@@ -16,6 +16,7 @@ from core.minutiae import available_extractors, get_extractor
 from core.templates import TemplateFormat, save_template, template_from_minutiae
 from station.finger_input import read_finger_image
 from station.outputs import FORCE_HELP, check_output_file
+from station.wording import count
 
 FORMATS = {"iso": TemplateFormat.ISO_19794_2_2005, "ansi": TemplateFormat.ANSI_378_2004}
 
@@ -69,8 +70,9 @@ def _run(args: argparse.Namespace) -> int:
                    "minutiae": minutiae_to_dicts(result.minutiae)}, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"{args.image}: {len(result.minutiae)} minutiae ({n_end} endings, "
-              f"{len(result.minutiae) - n_end} bifurcations), quality {result.quality:.0f}")
+        n = len(result.minutiae)
+        print(f"{args.image}: {count(n, 'minutia', 'minutiae')} ({count(n_end, 'ending')}, "
+              f"{count(n - n_end, 'bifurcation')}), quality {result.quality:.0f}")
         if result.reason:
             print(f"note: {result.reason}")
         if args.out is not None:

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 from core.templates import Template, read_template
+from station.wording import count
 
 
 def register(sub) -> None:
@@ -80,11 +81,11 @@ def _show(args: argparse.Namespace) -> int:
     print(ids)
     for w in t.warnings:
         print(f"warning: {w}")
-    print(f"{len(t.views)} view(s), {t.minutiae_count} minutiae")
+    print(f"{count(len(t.views), 'view')}, {count(t.minutiae_count, 'minutia', 'minutiae')}")
     for i, v in enumerate(t.views, 1):
         print(f"\nview {i}: {v.finger_label} (position {v.finger_position}), view number "
               f"{v.view_number}, {v.impression_name} (impression {v.impression_type}), "
-              f"finger quality {v.finger_quality}, {len(v.minutiae)} minutiae")
+              f"finger quality {v.finger_quality}, {count(len(v.minutiae), 'minutia', 'minutiae')}")
         if v.minutiae:
             print(f"  {'#':>3} {'x':>6} {'y':>6} {'angle':>9}  {'type':<12} quality")
         for k, m in enumerate(v.minutiae, 1):
