@@ -20,7 +20,13 @@ def test_demo_small_end_to_end(tmp_path, capsys):
     assert summary["import"] == "imported"
     # every sampled frame and both unwrapped scans gave minutiae
     assert len(summary["minutiae"]) == 8 + 2 and min(summary["minutiae"].values()) > 10
-    assert 0.0 < summary["genuine_score_contact_median"] <= 1.0
+    # genuine scores against floors well above impostors: this finger's unwrapped scans against
+    # another phantom's frames score 0.016-0.020; measured here: contact-contact median 0.068,
+    # unwrapped vs contact 0.143 and 0.124 (seed 7, small profile)
+    assert 0.04 < summary["genuine_score_contact_median"] <= 1.0
+    cross = summary["genuine_score_unwrapped_vs_contact"]
+    assert set(cross) == {"unwrapped-scan-left", "unwrapped-scan-right"}
+    assert min(cross.values()) > 0.06
     for step in ("scan-left", "scan-right"):
         assert (out / "images" / f"unwrapped-{step}.png").stat().st_size > 1000
     database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
@@ -32,12 +38,14 @@ def test_demo_small_end_to_end(tmp_path, capsys):
     # ISO and ANSI templates of the 8 sampled frames and of the 2 unwrapped scans
     assert len(templates) == 2 * (8 + 2)
     assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
-    # running again replaces the previous demo output instead of failing
-    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7"]) == 0
+    # running again: refused without --force (as every --out), replaced with it
+    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7"]) == 1
+    assert "pass --force to replace it" in capsys.readouterr().err
+    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7", "--force"]) == 0
 
 
 def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     (tmp_path / "precious.txt").write_text("keep me")
-    assert main(["demo", "--out", str(tmp_path), "--profile", "small"]) == 1
+    assert main(["demo", "--out", str(tmp_path), "--profile", "small", "--force"]) == 1
     assert "not a demo output folder" in capsys.readouterr().err
     assert (tmp_path / "precious.txt").exists()

@@ -117,6 +117,10 @@ def test_pose_command_writes_the_normalised_cloud_and_report(ply, tmp_path, caps
     assert np.ptp(norm[:, 1]) > 3 * max(np.ptp(norm[:, 0]), np.ptp(norm[:, 2])) / 2
     for name in ("ellipses.png", "axis.png", "pose.json"):
         assert (report / name).stat().st_size > 500
+    assert main(["pose", str(ply), "--out", str(out)]) == 1             # no silent overwrite
+    assert "--force" in capsys.readouterr().err
+    assert main(["pose", str(ply), "--out", str(out), "--force"]) == 0
+    capsys.readouterr()
     assert main(["pose", str(ply)]) == 0
     text = capsys.readouterr().out
     assert "finger pose roll " in text and "roll from the breadth" in text
@@ -135,7 +139,7 @@ def test_pose_command_errors(ply, tmp_path, capsys):
     write_ply(sphere, PointCloud(9 * v / np.linalg.norm(v, axis=1, keepdims=True)))
     assert main(["pose", str(sphere)]) == 1
     err = capsys.readouterr().err
-    assert "fpstation pose: error: " in err and "not elongated" in err
+    assert "fpstation pose: error: " in err and "not elongated" in err and "sphere.ply" in err
 
 
 # ---------------------------------------------------------------------------- the stage

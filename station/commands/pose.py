@@ -1,6 +1,7 @@
 """``fpstation pose CLOUD.ply``: the canonical finger pose of a 3D finger cloud, with a confidence per angle.
 
-``--out`` writes the cloud in the canonical pose; ``--report DIR`` writes the ellipse and axis pictures and pose.json.
+``--out`` writes the cloud in the canonical pose; ``--report DIR`` writes the ellipse and axis pictures and
+pose.json; an existing output is refused unless ``--force``.
 """
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import sys
 import time
 from pathlib import Path
 
+from core.errors import CoreError
 from station.errors import UsageError
+from station.outputs import FORCE_HELP, check_output_file
 
 #: Files written by ``--report DIR``.
 REPORT_FILES = {"ellipses": "ellipses.png", "axis": "axis.png", "json": "pose.json"}
@@ -26,6 +29,7 @@ def register(sub) -> None:
     p.add_argument("--report", metavar="DIR", help="write ellipses.png, axis.png and pose.json into DIR")
     p.add_argument("--method", choices=("ams", "direct"), default="ams",
                    help="ellipse fit: ams (default, better on partial arcs) or direct (the paper's)")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run)
 
@@ -41,13 +45,22 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: the normalised cloud is written as PLY; use a .ply name")
     if out is not None and not out.parent.exists():
         raise UsageError(f"--out {out}: folder {out.parent} does not exist")
+    if out is not None:
+        check_output_file(out, args.force)
     report = Path(args.report) if args.report else None
     if report is not None and report.exists() and not report.is_dir():
-        raise UsageError(f"--report {report}: not a folder")
+        raise UsageError(f"--report {report} is a file; give a folder name")
+    if report is not None:
+        for name in REPORT_FILES.values():
+            check_output_file(report / name, args.force, option="--report")
     t0 = time.perf_counter()
     cloud = read_point_cloud(args.cloud)
     t1 = time.perf_counter()
-    result = normalise_pose(cloud, method=args.method)
+    try:
+        result = normalise_pose(cloud, method=args.method)
+    except CoreError as exc:  # name the cloud: the stage's message is about its points
+        exc.args = (f"{args.cloud}: {exc}",)
+        raise
     t2 = time.perf_counter()
     written = []
     if out is not None:
