@@ -46,9 +46,10 @@ class _StepState:
     """Mutable state of one step while recording."""
 
     def __init__(self, status: StepStatus = StepStatus.PENDING,
-                 captures: Iterable[SessionCapture] = ()):
+                 captures: Iterable[SessionCapture] = (), reason: str | None = None):
         self.status = status
         self.captures: list[SessionCapture] = list(captures)
+        self.reason = reason
 
 
 class SessionWriter:
@@ -336,14 +337,16 @@ class SessionWriter:
                 raise SessionWriteError(f"{where}: {problem}")
             sha = self._write_file(rel, data, where)
             capture = replace(candidate, sha256=sha)
-            old_status = state.status
+            old_status, old_reason = state.status, state.reason
             state.captures.append(capture)
             state.status = new_status
+            if new_status != StepStatus.SKIPPED:
+                state.reason = None
             try:
                 self._changed()
             except BaseException:
                 state.captures.pop()
-                state.status = old_status
+                state.status, state.reason = old_status, old_reason
                 raise
             self._files.add(rel)
             self._ids.add(cap_id)
@@ -386,11 +389,12 @@ class SessionWriter:
             return rel
 
     def mark_step(self, position: int | FingerPosition, step: str,
-                  status: StepStatus | str) -> None:
+                  status: StepStatus | str, *, reason: str | None = None) -> None:
         """Set a step's status (``"done"``, ``"skipped"`` or ``"pending"``).
 
         Scan and photo steps become done by themselves when captured; a rolling sequence is
-        pending until marked done, which needs exactly eight sampled frames.
+        pending until marked done, which needs exactly eight sampled frames. ``reason`` says
+        why a step is skipped (kept in the manifest; only for ``"skipped"``).
         """
         with self._lock:
             self._check_open()
@@ -402,19 +406,23 @@ class SessionWriter:
                 raise SessionWriteError(
                     f"status {status!r} is not one of "
                     f"{', '.join(s.value for s in StepStatus)}") from None
+            where = f"finger {int(pos):02d} ({pos.label}), step {proto.name!r}"
+            if reason is not None and (status != StepStatus.SKIPPED or not isinstance(reason, str)
+                                       or not reason.strip()):
+                raise SessionWriteError(f"{where}: a reason (a non-empty string) is given only "
+                                        "when a step is skipped")
             state = self._finger(pos)[proto.name]
             problem = step_problem(StepRecord(proto.name, proto.modality, status,
                                               tuple(state.captures)), pos)
             if problem:
-                raise SessionWriteError(f"finger {int(pos):02d} ({pos.label}), step "
-                                        f"{proto.name!r}: cannot mark it {status.value}: "
-                                        f"{problem}")
-            old = state.status
+                raise SessionWriteError(f"{where}: cannot mark it {status.value}: {problem}")
+            old = state.status, state.reason
             state.status = status
+            state.reason = reason.strip() if reason is not None else None
             try:
                 self._changed()
             except BaseException:
-                state.status = old
+                state.status, state.reason = old
                 raise
 
     def finish(self, finished: datetime | None = None) -> SessionManifest:
@@ -451,7 +459,7 @@ class SessionWriter:
         self._started = m.started
         for record in m.fingers:
             self._fingers[record.position] = {
-                s.name: _StepState(s.status, s.captures) for s in record.steps}
+                s.name: _StepState(s.status, s.captures, s.reason) for s in record.steps}
             for s in record.steps:
                 for c in s.captures:
                     self._files.add(c.path)
@@ -584,7 +592,8 @@ class SessionWriter:
         fingers = tuple(
             FingerRecord(pos, tuple(
                 StepRecord(p.name, p.modality, steps[p.name].status,
-                           tuple(steps[p.name].captures)) for p in PROTOCOL_STEPS))
+                           tuple(steps[p.name].captures), steps[p.name].reason)
+                for p in PROTOCOL_STEPS))
             for pos, steps in sorted(self._fingers.items()))
         return SessionManifest(
             session_id=self._header["session_id"],

@@ -314,6 +314,8 @@ class StepRecord:
     modality: CaptureModality
     status: StepStatus
     captures: tuple[SessionCapture, ...] = ()
+    #: Why the operator skipped the step (only with status ``skipped``; optional in the format).
+    reason: str | None = None
 
     @property
     def current(self) -> list[SessionCapture]:
@@ -321,8 +323,11 @@ class StepRecord:
         return current_captures(self.captures)
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "modality": self.modality.value, "status": self.status.value,
-                "captures": [c.to_dict() for c in self.captures]}
+        out = {"name": self.name, "modality": self.modality.value, "status": self.status.value,
+               "captures": [c.to_dict() for c in self.captures]}
+        if self.reason is not None:
+            out["reason"] = self.reason
+        return out
 
 
 @dataclass(frozen=True)
@@ -580,7 +585,10 @@ class _Parser:
         caps_raw = self.field(raw, "captures", list, where)
         captures = [self.capture(c, pos, proto, f"{where}, captures[{i}]")
                     for i, c in enumerate(caps_raw)]
-        record = StepRecord(name, proto.modality, status, tuple(captures))
+        reason = raw.get("reason")
+        if reason is not None and (not isinstance(reason, str) or status != StepStatus.SKIPPED):
+            raise self.fail(where, "reason must be a string, and only a skipped step has one")
+        record = StepRecord(name, proto.modality, status, tuple(captures), reason)
         problem = step_problem(record, pos)
         if problem:
             raise self.fail(where, problem)

@@ -44,8 +44,12 @@ class Recorder:
     device is asked, so nothing is captured that cannot be recorded.
     """
 
-    def __init__(self, writer: SessionWriter):
+    def __init__(self, writer: SessionWriter, *, assess: Callable | None = None):
         self.writer = writer
+        #: ``assess(target, result)`` -> quality figures (name -> number) of a scan or photo, or
+        #: one mapping per frame of a sequence: computed before the capture is written and stored
+        #: with it beside the device's own figures. None: the device's figures only.
+        self.assess = assess
         self._target: Target | None = None
         self._lock = threading.Lock()
         self.recorded: list[SessionCapture] = []
@@ -79,6 +83,19 @@ class Recorder:
             if isinstance(device, base):
                 return cls(device, self)
         raise RecordingError(f"recording tap: cannot wrap {type(device).__name__}")
+
+    def figures(self, target: Target, result) -> list[dict] | dict:
+        """Quality figures of a result from :attr:`assess` (empty without it)."""
+        if self.assess is None:
+            return [{} for _ in result.frames] if isinstance(result, SequenceResult) else {}
+        figures = self.assess(target, result)
+        if isinstance(result, SequenceResult):
+            figures = list(figures)
+            if len(figures) != len(result.frames):
+                raise RecordingError(f"recording tap: assess gave {len(figures)} figure sets "
+                                     f"for {len(result.frames)} frames")
+            return [dict(f) for f in figures]
+        return dict(figures)
 
     def _add(self, target: Target, data: bytes, **kwargs) -> SessionCapture:
         try:
@@ -157,8 +174,9 @@ class RecordingScanner3D(_Tap, Scanner3D):
         result = self.inner.capture(timeout)
         if isinstance(result, RetryResult):
             return result
+        quality = {**result.quality, **self.recorder.figures(target, result)}
         cap = self.recorder._add(target, result.data, device=result.device,
-                                 timestamp=result.timestamp, quality=result.quality,
+                                 timestamp=result.timestamp, quality=quality,
                                  meta=result.meta)
         return _with_capture(result, [cap])
 
@@ -181,29 +199,72 @@ def encode_frames(frames: Sequence[ContactFrame], workers: int | None = None) ->
 
 
 class RecordingContactSensor(_Tap, ContactSensor):
+    """Records a rolling sequence in one batch; a new roll of a step that already has frames in
+    use (a retake, or a roll cut short by a crash) replaces them frame by frame.
+
+    For such a retake the target's ``retake_of`` names any frame of the roll in use; each new frame
+    then replaces the frame in use with its index, so the new roll must cover every recorded
+    index (ask for at least as many frames). The frames are written in an order that never marks
+    more than eight frames sampled at once, inside one ``writer.batch()`` (a crash leaves the
+    earlier roll as it was), and the step is marked done when the new roll has its eight
+    sampled frames.
+    """
+
     def capture_sequence(self, n_frames: int,
                          timeout: float | None = None) -> SequenceResult | RetryResult:
         check_timeout(timeout, 1.0)
         target = self.recorder.current("capture_sequence")
+        writer = self.recorder.writer
+        in_use = _frames_in_use(writer, target.position, target.step)
+        ids = {c.id for c in in_use.values()}
+        if in_use and target.retake_of not in ids:
+            raise RecordingError(
+                f"recording tap: finger {target.position} {target.step} already has "
+                f"{len(in_use)} frames recorded; set the target's retake_of to one of them "
+                f"(e.g. {min(in_use.items())[1].id!r}) to roll again")
+        if not in_use and target.retake_of is not None:
+            raise RecordingError(f"recording tap: retake_of {target.retake_of!r} is not a frame "
+                                 f"in use of finger {target.position} {target.step}")
         result = self.inner.capture_sequence(n_frames, timeout)
         if isinstance(result, RetryResult):
             return result
         n = len(result.frames)
+        uncovered = sorted(set(in_use) - {f.index for f in result.frames})
+        if uncovered:
+            raise RecordingError(
+                f"recording tap: the new roll has {n} frames but frames {uncovered[:5]} of the "
+                f"recorded roll would stay in use; roll again with at least {len(in_use)} frames "
+                "(nothing was recorded)")
         sampled = set(sample_indices(n)) if n >= SAMPLED_FRAME_COUNT else set()
-        caps = []
-        writer = self.recorder.writer
+        figures = self.recorder.figures(target, result)
         encoded = encode_frames(result.frames)
+        plan = []
+        for i, (frame, data) in enumerate(zip(result.frames, encoded)):
+            old = in_use.get(frame.index)
+            delta = int(i in sampled) - int(bool(old is not None and old.sampled))
+            plan.append((delta, i, frame, data, old))
+        caps: list = [None] * n
+        position = FingerPosition(target.position)
         with writer.batch():
-            for i, (frame, data) in enumerate(zip(result.frames, encoded)):
-                caps.append(self.recorder._add(
-                    target, data, device=result.device, timestamp=frame.timestamp,
-                    meta=frame.header, frame_index=frame.index, sampled=i in sampled))
-        if sampled and target.retake_of is None:
-            try:
-                writer.mark_step(FingerPosition(target.position), target.step, "done")
-            except SessionError as exc:
-                raise RecordingError(f"recording tap: sequence recorded but the step could "
-                                     f"not be marked done: {exc}") from exc
+            if in_use:
+                try:
+                    writer.mark_step(position, target.step, "pending")
+                except SessionError as exc:
+                    raise RecordingError(f"recording tap: cannot start the new roll: {exc}") \
+                        from exc
+            if in_use:  # a retake: frames that lower the sampled count first (never above 8)
+                plan.sort(key=lambda p: (p[0], p[1]))
+            for _delta, i, frame, data, old in plan:
+                caps[i] = self.recorder._add(
+                    dataclasses.replace(target, retake_of=old.id if old is not None else None),
+                    data, device=result.device, timestamp=frame.timestamp, meta=frame.header,
+                    quality=figures[i], frame_index=frame.index, sampled=i in sampled)
+            if sampled:
+                try:
+                    writer.mark_step(position, target.step, "done")
+                except SessionError as exc:
+                    raise RecordingError(f"recording tap: sequence recorded but the step could "
+                                         f"not be marked done: {exc}") from exc
         return _with_capture(result, caps)
 
     def read_frame(self, timeout: float | None = None) -> ContactFrame | RetryResult:
@@ -226,6 +287,7 @@ class RecordingPhoneCamera(_Tap, PhoneCamera):
             return result
         cap = self.recorder._add(target, result.data, device=result.device,
                                  timestamp=result.timestamp,
+                                 quality=self.recorder.figures(target, result),
                                  meta={**result.meta, "filename": result.filename,
                                        "content_type": result.content_type})
         return _with_capture(result, [cap])
@@ -244,7 +306,19 @@ class RecordingTrigger(_Tap, TriggerInput):
         raise NotImplementedError
 
 
-def record(device: Device, writer: SessionWriter) -> tuple[Device, Recorder]:
+def _frames_in_use(writer: SessionWriter, position: int, step: str) -> dict[int, SessionCapture]:
+    """The frames in use of a finger's step, by frame index (empty if none is recorded)."""
+    for finger in writer.manifest.fingers:
+        if int(finger.position) == int(position):
+            for record in finger.steps:
+                if record.name == step:
+                    return {c.frame_index: c for c in record.current
+                            if c.frame_index is not None}
+    return {}
+
+
+def record(device: Device, writer: SessionWriter, *,
+           assess: Callable | None = None) -> tuple[Device, Recorder]:
     """Wrap ``device`` in a tap writing to ``writer``; returns (recording device, recorder)."""
-    recorder = Recorder(writer)
+    recorder = Recorder(writer, assess=assess)
     return recorder.wrap(device), recorder
