@@ -237,6 +237,39 @@ def import_session(database: Database, folder: str | os.PathLike, *,
                         timing["rows"], timing["seconds"])
 
 
+def sample_positions(session: Session) -> tuple[dict[str, int], set[str]]:
+    """Per capture id: the rank of each sampled frame (0..7) of its finger; and the ids that a
+    retake replaced."""
+    sample_index: dict[str, int] = {}
+    superseded: set[str] = set()
+    for finger in session.manifest.fingers:
+        for k, c in enumerate(session.sampled_frames(finger.position)):
+            if not c.sampled_pages:
+                sample_index[c.id] = k
+        superseded |= {c.retake_of for c in session.captures(finger.position,
+                                                              include_retaken=True)
+                       if c.retake_of}
+    return sample_index, superseded
+
+
+def capture_row(c, session_row_id: int, finger_id: int, sample_index: int | None,
+                superseded: bool) -> dict:
+    """The ``capture`` row of one session capture (without its retake link)."""
+    meta = dict(c.meta)
+    if c.sampled or c.sampled_pages:
+        meta["_session"] = {"sampled": c.sampled, "sampled_pages": list(c.sampled_pages)}
+    return {
+        "session_id": session_row_id, "finger_id": finger_id,
+        "modality": c.modality.value, "step": c.step, "source_id": c.id,
+        "frame_index": c.frame_index, "sample_index": sample_index,
+        "superseded": superseded, "blob_sha256": c.sha256, "source_path": c.path,
+        "size": c.size, "media_type": media_type(c.path), "device_kind": c.device.kind,
+        "device_model": c.device.model, "device_serial": c.device.serial,
+        "device_firmware": c.device.firmware, "device_url": c.device.url,
+        "quality": dict(c.quality), "meta": meta, "captured_at": c.timestamp,
+        "stored_at": utc_now()}
+
+
 def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _Plan) -> int:
     """Insert the session's blob, finger, file and capture rows; returns how many rows."""
     m = plan.manifest
@@ -267,30 +300,9 @@ def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _P
               for rel, sha in sorted(plan.truth.items())]
     s.execute(insert(SessionFile), files)
     # Captures, then their retake links.
-    sample_index: dict[str, int] = {}
-    superseded: set[str] = set()
-    for finger in m.fingers:
-        for k, c in enumerate(plan.session.sampled_frames(finger.position)):
-            if not c.sampled_pages:
-                sample_index[c.id] = k
-        superseded |= {c.retake_of for c in plan.session.captures(finger.position,
-                                                                    include_retaken=True)
-                       if c.retake_of}
-    rows = []
-    for c in plan.captures:
-        meta = dict(c.meta)
-        if c.sampled or c.sampled_pages:
-            meta["_session"] = {"sampled": c.sampled, "sampled_pages": list(c.sampled_pages)}
-        rows.append({
-            "session_id": row.id, "finger_id": finger_ids[int(c.position)],
-            "modality": c.modality.value, "step": c.step, "source_id": c.id,
-            "frame_index": c.frame_index, "sample_index": sample_index.get(c.id),
-            "superseded": c.id in superseded, "blob_sha256": c.sha256, "source_path": c.path,
-            "size": c.size, "media_type": media_type(c.path), "device_kind": c.device.kind,
-            "device_model": c.device.model, "device_serial": c.device.serial,
-            "device_firmware": c.device.firmware, "device_url": c.device.url,
-            "quality": dict(c.quality), "meta": meta, "captured_at": c.timestamp,
-            "stored_at": utc_now()})
+    sample_index, superseded = sample_positions(plan.session)
+    rows = [capture_row(c, row.id, finger_ids[int(c.position)], sample_index.get(c.id),
+                        c.id in superseded) for c in plan.captures]
     ids: dict[str, int] = {}
     if rows:
         result = s.execute(insert(CaptureRecord).returning(
