@@ -152,36 +152,46 @@ RULES: dict[str, tuple[Rule, ...]] = {
              "centre the finger and scan again"),
         Rule("hole_fraction", "<=", 0.06, "", "the scan has holes over the pad; keep the "
              "finger still and clean the window, then scan again"),
-        Rule("relief_um", ">=", 7.0, "um", "the ridges are too shallow in the scan (dry or "
+        Rule("relief_um", ">=", 7.5, "um", "the ridges are too shallow in the scan (dry or "
              "worn skin, or out of focus); moisten the finger and scan again"),
-        Rule("ridge_contrast", ">=", 0.35, "", "no clear ridge flow in the scan's "
+        Rule("ridge_contrast", ">=", 0.4, "", "no clear ridge flow in the scan's "
              "visualisation; scan again"),
     ),
     "photo": (
-        Rule("finger_width_px", ">=", 300.0, "px", "the finger is too small in the photo; "
-             "hold the phone closer"),
-        Rule("sharpness", ">=", 0.30, "", "the photo is blurred; hold still, let the phone "
+        Rule("finger_width_fraction", ">=", 0.2, "of the width", "the finger is too small "
+             "in the photo; hold the phone closer"),
+        Rule("sharpness", ">=", 0.76, "", "the photo is blurred; hold still, let the phone "
              "focus, and take it again"),
-        Rule("ridge_contrast", ">=", 0.35, "", "no clear ridges in the photo; improve the "
+        Rule("ridge_contrast", ">=", 0.08, "", "no clear ridges in the photo; improve the "
              "light and take it again"),
     ),
     "contact-frame": (
         Rule("roll_frames_with_contact", ">=", 0.8, "of frames", "the finger left the glass "
              "during the roll; roll again, keeping contact"),
-        Rule("roll_contact_area_mm2", ">=", 110.0, "mm^2", "too little contact: press a little "
-             "harder and roll again"),
+        Rule("roll_contact_area_mm2", ">=", 0.7, "of the finger's usual area", "too little "
+             "contact: press a little harder and roll again"),
         Rule("roll_ridge_clarity", ">=", 0.45, "", "the ridges of the sampled frames are not "
              "clear (dry, wet or smudged); clean the glass and roll again"),
     ),
 }
 
 
-def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, float]]
-          ) -> QualityReport:
+#: Usual contact area (mm^2) of a sampled frame of a normal-pressure roll, per finger kind
+#: (median of phantom rolls; docs/quality.md). The contact-area rule is relative to it.
+USUAL_CONTACT_MM2 = {"thumb": 275.0, "index": 200.0, "middle": 175.0, "ring": 190.0,
+                     "little": 165.0}
+#: Used when the finger kind is not known.
+USUAL_CONTACT_DEFAULT_MM2 = 165.0
+
+
+def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, float]], *,
+          kind: str | None = None) -> QualityReport:
     """The verdict on one capture (a scan, a photo) or a roll (the figures of its frames).
 
     For a roll, the sequence figures (``roll_*``) are read from the frames that carry them
     (the sampled ones); a figure missing from every mapping fails its rule ("not measured").
+    ``kind`` (thumb, index, middle, ring, little) sets the usual contact area the roll's area is
+    compared with (:data:`USUAL_CONTACT_MM2`).
     """
     modality = str(getattr(modality, "value", modality))
     if modality not in RULES:
@@ -192,8 +202,11 @@ def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, fl
         for k, v in f.items():
             merged.setdefault(k, v)
     checks = []
+    usual = USUAL_CONTACT_MM2.get(str(getattr(kind, "value", kind)), USUAL_CONTACT_DEFAULT_MM2)
     for rule in RULES[modality]:
         value = merged.get(rule.figure)
+        if rule.figure == "roll_contact_area_mm2":
+            rule = Rule(rule.figure, rule.op, round(rule.threshold * usual, 1), "mm^2", rule.why)
         ok = value is not None and math.isfinite(float(value)) and rule.passes(float(value))
         shown = "not measured" if value is None else f"{float(value):.3g}"
         text = f"{rule.figure} {shown} (needs {rule.op} {rule.threshold:g}{' ' + rule.unit if rule.unit else ''}): {rule.why}"
@@ -246,52 +259,69 @@ def scan_quality(cloud, *, cell_mm: float = 0.25, radius_mm: float = 0.15,
 # Photos
 # --------------------------------------------------------------------------------------------
 
+def _largest(mask: np.ndarray) -> np.ndarray:
+    comp, n = ndimage.label(mask)
+    if n == 0:
+        return mask
+    keep = int(np.argmax(np.bincount(comp.ravel())[1:])) + 1
+    return ndimage.binary_fill_holes(comp == keep)
+
+
 def _finger_region(rgb: np.ndarray) -> np.ndarray:
     """The finger in a phone photo (bool mask of the photo's size).
 
-    On a copy at most 400 px wide: the pixels are split in two colour clusters (k-means on
-    CIELAB a*, b* and L/2); the finger is the cluster with more fine texture (its ridges are in
-    focus, the backdrop is not), then its largest component, holes filled. A grey photo is
-    split on texture alone.
+    On a copy at most 400 px wide: the pixels are split in three chroma clusters (k-means on
+    CIELAB a*, b*, smoothed); the finger is the cluster with the most fine texture (its
+    ridges are in focus, the backdrop is not), its largest component, holes filled. When that
+    covers less than 5 % or more than 80 % of the photo (a backdrop of skin-like colour), the
+    split is made on texture alone (Otsu of the log fine-texture energy).
     """
     h, w = rgb.shape[:2]
     step = max(1, int(math.ceil(w / 400)))
     sub = np.ascontiguousarray(rgb[::step, ::step])
-    grey = sub if sub.ndim == 2 else cv2.cvtColor(sub, cv2.COLOR_RGB2GRAY)
-    texture = cv2.GaussianBlur(np.abs(cv2.Laplacian(grey.astype(np.float32), cv2.CV_32F)),
-                               (0, 0), 3)
-    if sub.ndim == 2:
-        t8 = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-        _t, m = cv2.threshold(t8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        m = m > 0
-    else:
-        lab = cv2.cvtColor(sub, cv2.COLOR_RGB2LAB).astype(np.float32)
-        feats = np.stack([lab[..., 1], lab[..., 2], lab[..., 0] / 2], axis=-1).reshape(-1, 3)
+    grey = (sub if sub.ndim == 2 else cv2.cvtColor(sub, cv2.COLOR_RGB2GRAY)).astype(np.float32)
+    texture = cv2.GaussianBlur(np.abs(cv2.Laplacian(cv2.GaussianBlur(grey, (0, 0), 1.0),
+                                                    cv2.CV_32F)), (0, 0), 6)
+    region = None
+    if sub.ndim == 3:
+        lab = cv2.GaussianBlur(cv2.cvtColor(sub, cv2.COLOR_RGB2LAB).astype(np.float32), (0, 0), 2)
+        feats = np.ascontiguousarray(lab[..., 1:3].reshape(-1, 2))
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
         cv2.setRNGSeed(0)
-        _c, labels, _centres = cv2.kmeans(feats, 2, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+        _c, labels, _centres = cv2.kmeans(feats, 3, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
         labels = labels.reshape(grey.shape)
-        scores = [float(texture[labels == k].mean()) if (labels == k).any() else -1.0
-                  for k in (0, 1)]
-        m = labels == int(np.argmax(scores))
-    comp, n = ndimage.label(m)
-    if n == 0:
-        return np.zeros((h, w), bool)
-    keep = int(np.argmax(np.bincount(comp.ravel())[1:])) + 1
-    region = ndimage.binary_fill_holes(comp == keep).astype(np.uint8)
-    return cv2.resize(region, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+        scores = [float(texture[labels == k].mean()) if (labels == k).sum() > 50 else -1.0
+                  for k in (0, 1, 2)]
+        region = _largest(labels == int(np.argmax(scores)))
+        if not 0.05 <= region.mean() <= 0.8:
+            region = None
+    if region is None:
+        t8 = cv2.normalize(np.log1p(texture), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        _t, m = cv2.threshold(t8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        region = _largest(m > 0)
+    return cv2.resize(region.astype(np.uint8), (w, h),
+                      interpolation=cv2.INTER_NEAREST).astype(bool)
+
+
+#: Nominal finger width (mm) and ridge period (mm) that size the photo's analysis.
+PHOTO_FINGER_MM = 16.0
+RIDGE_PERIOD_MM = 0.47
 
 
 def photo_quality(image: np.ndarray) -> dict[str, float]:
     """Figures of one phone photo ((H, W, 3) RGB or (H, W) grey uint8).
 
-    - ``finger_width_px``: median width of the finger region over the middle third of its rows;
-    - ``sharpness``: focus measure, the share of the finger's gradient energy that survives a
-      further Gaussian blur of 1.5 px subtracted: ``1 - E(blur(g)) / E(g)`` over the finger,
-      where ``E`` is the mean squared gradient magnitude (a sharp photo loses much of its
-      energy to the extra blur, an already blurred one little);
-    - ``ridge_contrast``: :func:`ridge_clarity` over the finger, blocks sized to about two
-      ridge periods at the photo's scale (from the finger width).
+    The finger region is found first (:func:`_finger_region`); its width sets the photo's
+    scale, so the ridge period in pixels is ``p = width * 0.47 / 16``.
+
+    - ``finger_width_px`` and ``finger_width_fraction`` (of the photo's width): median width of
+      the finger over the middle third of its rows;
+    - ``sharpness``: focus at the ridge scale. For each block of two ridge periods,
+      ``1 - E(blur(g)) / E(g)`` where ``E`` is the mean squared gradient and ``blur`` a Gaussian
+      of ``p / 4``: in focus, the ridges lose much of their gradient energy to that blur; already
+      blurred, little. The figure is the 90th percentile over the finger's blocks (the in-focus
+      part of the pad, since a macro photo is sharp only near its focus distance);
+    - ``ridge_contrast``: :func:`ridge_clarity` over the finger with blocks of two periods.
     """
     img = np.asarray(image)
     if img.ndim == 3:
@@ -304,28 +334,37 @@ def photo_quality(image: np.ndarray) -> dict[str, float]:
     mask = _finger_region(rgb)
     rows = np.flatnonzero(mask.any(axis=1))
     if len(rows) == 0:
-        return {"finger_width_px": 0.0, "sharpness": 0.0, "ridge_contrast": 0.0}
+        return {"finger_width_px": 0.0, "finger_width_fraction": 0.0, "sharpness": 0.0,
+                "ridge_contrast": 0.0}
     band = rows[len(rows) // 3: 2 * len(rows) // 3 + 1]
     width = float(np.median(mask[band].sum(axis=1)))
-    inner = ndimage.binary_erosion(mask, iterations=8)
-    if inner.sum() < 100:
+    period = max(3.0, width * RIDGE_PERIOD_MM / PHOTO_FINGER_MM)
+    block = max(8, int(round(2 * period)))
+    inner = ndimage.binary_erosion(mask, iterations=max(1, block // 2))
+    if inner.sum() < block * block:
         inner = mask
     g = grey.astype(np.float32)
 
-    def energy(a: np.ndarray) -> float:
+    def grad2(a: np.ndarray) -> np.ndarray:
         gx = cv2.Sobel(a, cv2.CV_32F, 1, 0, ksize=3)
         gy = cv2.Sobel(a, cv2.CV_32F, 0, 1, ksize=3)
-        return float(np.mean((gx * gx + gy * gy)[inner]))
+        return gx * gx + gy * gy
 
-    e0 = energy(g)
-    e1 = energy(cv2.GaussianBlur(g, (0, 0), 1.5))
-    sharp = 0.0 if e0 <= 0 else 1.0 - e1 / e0
-    # a finger of ~16 mm spans ``width`` px: two ridge periods of ~0.47 mm in photo pixels
-    px_per_mm = width / 16.0
-    block_px = max(8, int(round(2 * 0.47 * px_per_mm)))
-    clarity = ridge_clarity(grey, inner, ppi=block_px / 0.8 * MM_PER_INCH)
-    return {"finger_width_px": round(width, 2), "sharpness": round(sharp, 5),
-            "ridge_contrast": round(clarity, 5)}
+    e0 = grad2(g)
+    e1 = grad2(cv2.GaussianBlur(g, (0, 0), period / 4.0))
+    hb, wb = g.shape[0] // block, g.shape[1] // block
+
+    def tiles(a: np.ndarray) -> np.ndarray:
+        return a[:hb * block, :wb * block].reshape(hb, block, wb, block).mean(axis=(1, 3))
+
+    fg = tiles(inner.astype(np.float32)) >= 0.9
+    t0, t1 = tiles(e0), tiles(e1)
+    ok = fg & (t0 > 1e-3)
+    sharp = float(np.percentile(1.0 - t1[ok] / t0[ok], 90)) if ok.any() else 0.0
+    clarity = ridge_clarity(grey, inner, ppi=block / 0.8 * MM_PER_INCH)
+    return {"finger_width_px": round(width, 2),
+            "finger_width_fraction": round(width / grey.shape[1], 5),
+            "sharpness": round(sharp, 5), "ridge_contrast": round(clarity, 5)}
 
 
 # --------------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from typing import Callable, Iterable, Iterator, Mapping, Sequence
 
 from core.capture import CaptureModality, DeviceIdentity, utc_now
 from core.errors import FpstationError
+from core.finger import FingerPosition
 from core.session import MANIFEST_NAME, SessionCapture, SessionWriter, read_session
 from core.version import __version__
 from drivers.base import (ContactSensor, Device, DeviceEvent, DeviceState, PhoneCamera,
@@ -151,7 +152,8 @@ class ProtocolMoved(Notification):
 
 @dataclass(frozen=True)
 class FingerCaptured(Notification):
-    """Every step of a finger is done or skipped: it can be processed."""
+    """Every step of a finger is done or skipped: it can be processed (sent again when a later
+    retake changes the finger: process it again)."""
 
     position: int
     folder: Path
@@ -294,7 +296,8 @@ class CaptureController:
         ``assess(target, result)`` -> quality figures, run before each capture is written (see
         ``drivers.record.Recorder``); default :func:`station.assess.assess_result`.
     judge : callable, optional
-        ``judge(modality, figures_list)`` -> QualityReport; default ``core.quality.judge``.
+        ``judge(modality, figures_list, kind=finger kind)`` -> QualityReport; default
+        ``core.quality.judge``.
     backoff, check_interval_s : supervision settings (from the configuration by default).
     clock : callable, optional
         Timestamps for the session header (captures keep the device's timestamps).
@@ -657,19 +660,21 @@ class CaptureController:
             self._emit(CaptureAcknowledged(request, tuple(c.id for c in outcome.captures),
                                            outcome.quality, outcome.snapshot,
                                            _preview(self._writer, outcome.captures)))
-            self._check_finger(request.position)
+            self._check_finger(request.position, changed=True)
         elif outcome.kind == "retry":
             self._emit(CaptureRetry(request, outcome.quality or "other", outcome.message))
         else:
             self._emit(CaptureFailed(request, outcome.kind, outcome.message))
         return outcome
 
-    def _check_finger(self, position: int) -> None:
+    def _check_finger(self, position: int, *, changed: bool = False) -> None:
+        """Announce a finger whose steps are all finished: when it becomes so, and again when a
+        capture changes it afterwards (a retake: its results must be computed again)."""
         protocol = self._protocol
         if protocol is None:
             return
         if protocol.finger_complete(position):
-            if position not in self._finished_fingers:
+            if position not in self._finished_fingers or changed:
                 self._finished_fingers.add(position)
                 self._emit(FingerCaptured(position, self._writer.folder,
                                           self._writer.manifest.session_id))
@@ -725,7 +730,8 @@ class CaptureController:
                 captures = tuple(recorder.recorded[before:])
                 break
         self.protocol.acknowledge(list(captures))
-        report = self._judge(request.modality, [dict(c.quality) for c in captures])
+        report = self._judge(request.modality, [dict(c.quality) for c in captures],
+                             kind=FingerPosition(request.position).kind.value)
         return CaptureOutcome("acknowledged", request, captures, report,
                               snapshot=self.protocol.snapshot())
 

@@ -124,6 +124,15 @@ class FingerInputs:
         return cls(str(session.folder), session.manifest.session_id, int(position), scans,
                    photos, frames, skipped)
 
+    def digest(self) -> str:
+        """A hash of the captures in use (ids and sha256): a stored result of the same finger
+        with another digest was computed from other captures (before a retake)."""
+        from core.capture import sha256_bytes
+        refs = sorted([*self.scans.values(), *self.photos.values(), *self.frames],
+                      key=lambda r: r.id)
+        text = "\n".join(f"{r.id} {r.sha256}" for r in refs)
+        return sha256_bytes(text.encode())[:16]
+
     @staticmethod
     def check(ref: CaptureRef) -> Path:
         """The capture's file, checked against the recorded sha256 first."""
@@ -230,10 +239,13 @@ class StageInfo:
 
 
 def _module(key: str):
+    """The stage module of ``key``: ``station.stages.<key>``, or ``key`` itself when it is a
+    dotted module path (tests, plug-ins); None when it does not exist."""
+    name = key if "." in key else f"station.stages.{key}"
     try:
-        return importlib.import_module(f"station.stages.{key}")
+        return importlib.import_module(name)
     except ModuleNotFoundError as exc:
-        if exc.name in (f"station.stages.{key}", "station.stages"):
+        if exc.name in (name, "station.stages"):
             return None
         raise
 
@@ -244,9 +256,11 @@ def stage_infos(order: Sequence[tuple[str, str, int | None]] = STAGE_ORDER) -> l
     for key, title, issue in order:
         module = _module(key)
         if module is None:
-            out.append(StageInfo(key, key.replace("_", "-"), title, (), False, issue))
+            out.append(StageInfo(key, key.rsplit(".", 1)[-1].replace("_", "-"), title, (), False,
+                                 issue))
         else:
-            out.append(StageInfo(key, getattr(module, "NAME", key.replace("_", "-")),
+            out.append(StageInfo(key, getattr(module, "NAME",
+                                              key.rsplit(".", 1)[-1].replace("_", "-")),
                                  getattr(module, "TITLE", title),
                                  tuple(getattr(module, "REQUIRES", ())), True, issue,
                                  tuple(getattr(module, "USES", ()))))
@@ -624,9 +638,10 @@ class PipelineRunner:
         job.session_uid = session.manifest.session_id
         inputs = FingerInputs.from_session(session, job.position)
         finger_id, captures = _finger_rows(self.database, synced.session_db_id, job.position)
-        stored = _stored_stages(self.database, synced.session_db_id, finger_id)
+        digest = inputs.digest()
+        stored = _stored_stages(self.database, synced.session_db_id, finger_id, digest)
         job.ctx = {"session_db_id": synced.session_db_id, "finger_id": finger_id,
-                   "captures": captures}
+                   "captures": captures, "inputs": digest}
         infos = {s.key: s for s in self.infos}
         needed: set[str] = set()
         plan: list[tuple[str, bool]] = []
@@ -714,7 +729,8 @@ class PipelineRunner:
         module = _module(key)
         return start_run(self.database, info.name, __version__, session_uid=job.session_uid,
                          finger_id=job.ctx["finger_id"],
-                         parameters=dict(getattr(module, "PARAMETERS", {})))
+                         parameters={**dict(getattr(module, "PARAMETERS", {})),
+                                     "inputs": job.ctx["inputs"]})
 
     def _store(self, job: _Job, key: str, result, seconds: float, cpu: float) -> None:
         from db.importer import finish_run
@@ -765,9 +781,10 @@ def _finger_rows(database, session_db_id: int, position: int) -> tuple[int, dict
     return finger_id, {}
 
 
-def _stored_stages(database, session_db_id: int, finger_id: int) -> set[str]:
-    """Stage names with an ok run for this session and finger; runs left 'running' by a
-    crash are closed as failed ("interrupted") so that they are not taken for results."""
+def _stored_stages(database, session_db_id: int, finger_id: int, digest: str) -> set[str]:
+    """Stage names with an ok run for this session and finger computed from the same captures
+    (``parameters["inputs"] == digest``); runs left 'running' by a crash are closed as failed
+    ("interrupted") so that they are not taken for results."""
     from sqlalchemy import select, update
 
     from db.models import PipelineRun
@@ -776,7 +793,8 @@ def _stored_stages(database, session_db_id: int, finger_id: int) -> set[str]:
                   .where(PipelineRun.session_id == session_db_id,
                          PipelineRun.finger_id == finger_id, PipelineRun.status == "running")
                   .values(status="failed", error_message="interrupted (the station stopped)"))
-        return set(s.scalars(select(PipelineRun.stage)
-                             .where(PipelineRun.session_id == session_db_id,
-                                    PipelineRun.finger_id == finger_id,
-                                    PipelineRun.status == "ok")))
+        runs = s.execute(select(PipelineRun.stage, PipelineRun.parameters)
+                         .where(PipelineRun.session_id == session_db_id,
+                                PipelineRun.finger_id == finger_id,
+                                PipelineRun.status == "ok")).all()
+        return {stage for stage, params in runs if (params or {}).get("inputs") == digest}

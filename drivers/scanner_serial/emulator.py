@@ -146,6 +146,7 @@ class ScannerEmulator:
         self._unplug_until: float | None = None
         # device state
         self._next_scan_id = 1
+        self._turn = 1                        # scan id that serves scans()[0]
         self._scan: dict | None = None
         self._last: tuple[int, bytes, bytes] | None = None   # (seq, request frame, response)
         # what happened (tests read these)
@@ -167,6 +168,15 @@ class ScannerEmulator:
         if self._scans is None:
             self._scans = phantom_scans(*self._scan_args)
         return self._scans
+
+    def load_scans(self, scans: Sequence[bytes]) -> None:
+        """Serve these PLY payloads from the next scan on, in turn from the first (another
+        finger in the cradle); a scan in progress keeps its payload."""
+        if not scans:
+            raise ValueError("load_scans needs at least one PLY payload")
+        with self._lock:
+            self._scans = tuple(bytes(s) for s in scans)
+            self._turn = self._next_scan_id
 
     def start(self) -> "ScannerEmulator":
         if self._thread is not None:
@@ -376,7 +386,7 @@ class ScannerEmulator:
             scan_id = self._next_scan_id
             self._next_scan_id += 1
             scans = self.scans()
-            data = scans[(scan_id - 1) % len(scans)]
+            data = scans[(scan_id - self._turn) % len(scans)]
             self._scan = {"id": scan_id, "state": "scanning", "data": data,
                           "sha256": self._sha(data), "points": _ply_points(data),
                           "ready_at": time.monotonic() + self.scan_s,

@@ -249,6 +249,20 @@ class FtirEmulator(usb.backend.IBackend):
         self.replugs = 0
         self._closed = False
 
+    def load_frames(self, frames: np.ndarray) -> None:
+        """Play this (F, H, W) uint8 content from its first frame on (another finger on the
+        glass); the frame size must stay the one IDENTIFY announced."""
+        frames = np.asarray(frames)
+        if frames.ndim != 3 or frames.dtype != np.uint8 or len(frames) == 0 or \
+                frames.shape[1:] != (self.height, self.width):
+            raise ValueError(f"frames must be a non-empty (F, {self.height}, {self.width}) uint8 "
+                             f"array, got {frames.dtype} {frames.shape}")
+        payloads = [np.ascontiguousarray(f).tobytes() for f in frames]
+        crcs = [zlib.crc32(p) for p in payloads]
+        with self._lock:
+            self.frames, self._payloads, self._crcs = frames, payloads, crcs
+            self._content = 0
+
     # -- scripted events ----------------------------------------------------------------
 
     def unplug(self) -> None:

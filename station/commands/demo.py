@@ -1,7 +1,9 @@
-"""``fpstation demo``: the main job, a demo enrollment of one phantom finger end to end.
+"""``fpstation demo``: a complete headless enrollment of a phantom subject at an emulated booth.
 
-Captures (simulated devices) -> recorded session -> verified -> SQLite -> unwrapped scans ->
-minutiae and genuine scores -> export; every output lands in one folder.
+The emulators run on their real transports (serial pty, injected USB backend, HID, HTTP
+upload); the real protocol state machine records every capture through the recording tap;
+each finger is processed by the pipeline runner while the next is captured; results go to
+the database, which is then verified and exported. A killed demo resumes where it stopped.
 """
 from __future__ import annotations
 
@@ -10,142 +12,190 @@ import json
 import shutil
 import sys
 import time
-from itertools import combinations
 from pathlib import Path
 
-import numpy as np
-
-from core.finger import FingerKind
 from station.errors import UsageError
 
-STEPS = 6
+MARKER = "demo.json"
 
 
 def register(sub) -> None:
     p = sub.add_parser(
-        "demo", help="demo enrollment of a phantom finger: capture, store, unwrap, match, export",
-        description=__doc__)
+        "demo", help="headless enrollment of a phantom subject at an emulated booth: capture, "
+                     "process, store, verify, export", description=__doc__)
+    p.add_argument("--fingers", type=int, default=10, metavar="N",
+                   help="fingers to enroll, the first N in ISO order (default 10)")
     p.add_argument("--out", type=Path, default=Path("demo-output"),
                    help="folder for everything the demo makes (default ./demo-output)")
-    p.add_argument("--seed", type=int, default=1, help="phantom seed (default 1)")
-    p.add_argument("--kind", default="index", choices=[k.value for k in FingerKind])
+    p.add_argument("--db", metavar="URL", default=None,
+                   help="database URL (default: SQLite in the output folder)")
+    p.add_argument("--seed", type=int, default=1, help="phantom subject seed (default 1)")
     p.add_argument("--profile", default="full", choices=["full", "small"],
                    help="phantom profile (default full; small is quick and coarse)")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--workers", type=int, default=None,
+                   help="pipeline worker processes (default: CPU count - 1, at least 1)")
+    p.add_argument("--no-export", action="store_true", help="skip the export at the end")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
 
 
-def _say(step: int, msg: str) -> None:
-    print(f"[{step}/{STEPS}] {msg}", file=sys.stderr, flush=True)
+def _prepare_out(out: Path) -> Path | None:
+    """The session of an interrupted demo in ``out`` (to resume), or None after making ``out``
+    ready for a new demo (an earlier finished demo's output is replaced)."""
+    from core.session import MANIFEST_NAME
+    sessions = out / "sessions"
+    if out.exists():
+        marker = out / MARKER
+        if not marker.exists():
+            raise UsageError(f"{out} exists and is not a demo output folder; choose another --out")
+        state = json.loads(marker.read_text() or "{}")
+        if state.get("state") != "done":
+            found = sorted(p for p in sessions.glob("*") if (p / MANIFEST_NAME).is_file())
+            if found:
+                return found[-1]
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    (out / MARKER).write_text(json.dumps({"state": "running"}) + "\n")
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
-    from sqlalchemy import select
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing as mp
 
-    from core.errors import PipelineError
-    from core.image import ImageModality
-    from core.io.image_io import read_image
-    from core.minutiae import get_extractor
-    from core.minutiae.match import match
-    from core.phantom.record import record_phantom
-    from core.phantom.simulate import FULL, SMALL, simulate_finger
     from core.session import read_session
     from db.engine import connect
-    from db.export import ExportOptions, export
-    from db.importer import UNWRAPPED_SUBTYPE, import_session, unwrap_scans
-    from db.models import Artifact
+    from db.verify import verify
+    from station.booth import PhantomBooth
+    from station.capture import CaptureController, CaptureTimeouts
+    from station.headless import ScriptedOperator, TerminalProgress, enroll, process_session, \
+        wait_all
+    from station.pipeline import PipelineRunner, stage_infos
+    from station.results import format_table, results_table, session_results
 
+    if not 1 <= args.fingers <= 10:
+        raise UsageError(f"--fingers must be 1..10, not {args.fingers}")
     out: Path = args.out
-    if out.exists():
-        if not (out / "demo.json").exists():
-            raise UsageError(f"{out} exists and is not a demo output folder; choose another --out")
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
+    start, cpu0 = time.perf_counter(), time.process_time()
+    resume = _prepare_out(out)
+    positions = list(range(1, args.fingers + 1))
+    captured = False
+    if resume is not None:
+        earlier = read_session(resume, verify=False).manifest
+        positions = [int(f.position) for f in earlier.fingers]
+        captured = earlier.finished is not None
+    url = args.db or f"sqlite:///{(out / 'fpstation.sqlite3').resolve()}"
+    database = connect(url, data_dir=None if args.db else out / "data")
+    infos = stage_infos()
+    available = [s for s in infos if s.available]
+    progress = TerminalProgress(6 * len(positions), len(positions), len(infos),
+                                quiet=args.quiet)
     timings: dict[str, float] = {}
-    t = time.perf_counter()
-
-    article = "an" if args.kind[0] in "aeiou" else "a"
-    _say(1, f"capturing {article} {args.kind} finger (phantom devices, seed {args.seed}, {args.profile} profile)")
-    finger = simulate_finger(args.seed, args.kind, FULL if args.profile == "full" else SMALL)
-    session_dir = record_phantom(finger, out / "session", profile_name=args.profile)
-    timings["capture"], t = time.perf_counter() - t, time.perf_counter()
-
-    _say(2, "verifying the recorded session (every file re-hashed)")
-    session = read_session(session_dir, verify=True)
-    position = session.fingers[0].position
-    timings["verify"], t = time.perf_counter() - t, time.perf_counter()
-
-    _say(3, "storing it in the database")
-    database = connect(f"sqlite:///{(out / 'fpstation.sqlite3').resolve()}", data_dir=out / "data")
+    sim_pool = ProcessPoolExecutor(1 if args.profile == "small" else 2,
+                                   mp_context=mp.get_context("spawn"))
     try:
-        imported = import_session(database, session_dir)
-        timings["store"], t = time.perf_counter() - t, time.perf_counter()
-
-        _say(4, "visualising and unwrapping the 3D scans (stored as pipeline artifacts)")
-        unwrap_counts = unwrap_scans(database, session_uid=imported.session_uid)
-        if unwrap_counts["failed"]:
-            raise PipelineError(f"{unwrap_counts['failed']} scan(s) could not be unwrapped; "
-                                f"see the pipeline runs in {out / 'fpstation.sqlite3'}")
-        images = out / "images"
-        unwrapped = {}
-        with database.read_session() as s:
-            rows = s.execute(select(Artifact.name, Artifact.blob_sha256, Artifact.ppi)
-                             .where(Artifact.subtype == UNWRAPPED_SUBTYPE)
-                             .order_by(Artifact.name)).all()
-        for name, sha, ppi in rows:
-            path = images / f"{name}.png"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(database.blobs.read_bytes(sha))
-            unwrapped[name] = read_image(path, ppi=ppi, modality=ImageModality.UNWRAPPED_3D)
-        timings["unwrap"], t = time.perf_counter() - t, time.perf_counter()
-
-        _say(5, "extracting minutiae and scoring genuine pairs")
-        extractor = get_extractor("fpstation")
-        frames = {c.frame_index: read_image(session.path_of(c)) for c in session.sampled_frames(position)}
-        templates = {f"frame-{i:03d}": extractor.extract(img) for i, img in frames.items()}
-        templates.update({name: extractor.extract(img) for name, img in unwrapped.items()})
-        counts = {name: len(r.minutiae) for name, r in templates.items()}
-        contact_names = [n for n in templates if n.startswith("frame-")]
-        contact_scores = [match(templates[a].minutiae, templates[b].minutiae,
-                                correspondences=False).score
-                          for a, b in combinations(contact_names, 2)]
-        middle = contact_names[len(contact_names) // 2]
-        cross_scores = {name: match(templates[name].minutiae, templates[middle].minutiae,
-                                    correspondences=False).score for name in unwrapped}
-        timings["minutiae"], t = time.perf_counter() - t, time.perf_counter()
-
-        _say(6, "exporting templates, images, clouds and manifests")
-        summary = export(database, ExportOptions(out=out / "export"))
-        timings["export"] = time.perf_counter() - t
+        booth = PhantomBooth(args.seed, positions, args.profile, executor=sim_pool,
+                             phone_spool=str((out / "phone-spool").resolve()))
+        runner = PipelineRunner(database, workers=args.workers)
+        runner.subscribe(progress.on_stage)
+        controller = CaptureController(booth.devices(), station_id="demo-booth",
+                                       operator="demo", sessions_root=out / "sessions",
+                                       roll_frames=80 if args.profile == "full" else 10,
+                                       timeouts=CaptureTimeouts(photo_s=30.0))
+        try:
+            if not captured:
+                controller.open_devices()
+            for role in ("scanner", "contact", "phone", "trigger"):
+                if not captured and not controller.supervisor(role).wait_ready(20):
+                    raise UsageError(f"the emulated {role} did not open: "
+                                     f"{controller.device_states()[role].last_error}")
+            if captured:
+                progress.say(f"session {resume.name} was captured; processing what is left")
+            elif resume is not None:
+                snap = controller.resume_session(resume)
+                progress.say(f"resuming session {controller.session_id} at "
+                             f"{snap.cursor or 'its end'} ({snap.done} steps done, "
+                             f"{snap.skipped} skipped)")
+                for p in snap.fingers:
+                    if snap.finger_complete(p):
+                        runner.submit(resume, p)
+            else:
+                controller.start_session(f"PHANTOM-{args.seed:04d}", positions)
+            folder = resume if captured else controller.session_folder
+            (out / MARKER).write_text(json.dumps({"state": "running",
+                                                  "session": str(folder)}) + "\n")
+            if not captured:
+                operator = ScriptedOperator(
+                    lambda req, c: booth.present(req, c.phone_url), pedal=booth.press_pedal)
+                t = time.perf_counter()
+                enroll(controller, runner, operator, progress)
+                controller.finish_session(force=True)
+                timings["capture"] = time.perf_counter() - t
+        finally:
+            controller.close()
+        t = time.perf_counter()
+        submitted = {runner.job_state(j).position for j in runner.jobs()}
+        process_session(runner, folder,
+                        positions=[p for p in positions if p not in submitted])
+        wait_all(runner, runner.jobs())
+        # the finished manifest (finish time) goes to the database too
+        from db.sync import sync_session
+        sync_session(database, folder)
+        runner.close()
+        timings["processing_after_capture"] = time.perf_counter() - t
+        progress.close()
+        t = time.perf_counter()
+        report = verify(database)
+        timings["verify"] = time.perf_counter() - t
+        session = read_session(folder, verify=True)
+        sid = session.manifest.session_id
+        export_summary = None
+        if not args.no_export:
+            from db.export import ExportOptions, export
+            t = time.perf_counter()
+            target = out / "export"
+            if target.exists():
+                shutil.rmtree(target)
+            export_summary = export(database, ExportOptions(out=target))
+            timings["export"] = time.perf_counter() - t
+        results = session_results(database, sid)
     finally:
+        sim_pool.shutdown(cancel_futures=True)
+        progress.close()
         database.close()
-
-    result = {
-        "output": str(out),
-        "session": str(session_dir),
-        "database": str(out / "fpstation.sqlite3"),
-        "finger": {"position": int(position), "kind": args.kind},
-        "captures": len(session.captures()),
-        "import": imported.status,
-        "scan_points": {s.name: len(s.cloud) for s in finger.scans},
-        "minutiae": counts,
-        "genuine_score_contact_median": float(np.median(contact_scores)),
-        "genuine_score_unwrapped_vs_contact": cross_scores,
-        "export": str(out / "export"),
-        "export_files": summary.files,
-        "export_templates": summary.templates,
+    unavailable = {s.name: s.note for s in infos if not s.available}
+    table = results_table(results, unavailable)
+    timings["total"] = time.perf_counter() - start
+    summary = {
+        "output": str(out), "session": str(folder), "session_id": sid, "database": url,
+        "fingers": positions, "captures": len(session.manifest.all_captures()),
+        "stages": [s.name for s in available],
+        "not_available": sorted(unavailable),
+        "results": [{"position": r.position, "captures": r.captures, "retaken": r.retakes,
+                     "stages": {k: [dict(row, figures=row["figures"]) for row in v.rows]
+                                for k, v in r.stages.items()}} for r in results],
+        "verify_ok": report.ok,
+        "export": None if export_summary is None else str(out / "export"),
+        "export_templates": None if export_summary is None else export_summary.templates,
         "seconds": timings,
+        "cpu_seconds_main_process": time.process_time() - cpu0,
     }
-    (out / "demo.json").write_text(json.dumps(result, indent=1, default=str) + "\n")
+    (out / MARKER).write_text(json.dumps({"state": "done", **summary}, indent=1,
+                                         default=str) + "\n")
     if args.json:
-        print(json.dumps(result, default=str))
+        print(json.dumps(summary, default=str))
     else:
-        print(f"session     {session_dir} ({result['captures']} captures, verified)")
-        print(f"database    {result['database']} (import: {result['import']})")
-        print(f"unwrapped   {', '.join(str(images / (n + '.png')) for n in unwrapped)}")
-        print("minutiae    " + ", ".join(f"{k}: {v}" for k, v in counts.items()))
-        print(f"scores      contact-contact median {result['genuine_score_contact_median']:.3f}; "
-              + ", ".join(f"{k} vs {middle}: {v:.3f}" for k, v in cross_scores.items()))
-        print(f"export      {result['export']}")
-        print("seconds     " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
+        print(f"session   {folder} ({summary['captures']} captures, verified)")
+        print(f"database  {url} (db verify: {'ok' if report.ok else 'PROBLEMS'})")
+        if export_summary is not None:
+            print(f"export    {out / 'export'} ({export_summary.templates} templates)")
+        print()
+        print(format_table(table))
+        if unavailable:
+            print("\nn/a: " + "; ".join(f"{k} {v}" for k, v in sorted(unavailable.items())))
+        print("\nseconds   " + ", ".join(f"{k} {v:.1f}" for k, v in timings.items()))
+    if not report.ok:
+        print("\n".join(report.lines()), file=sys.stderr)
+        return 1
     return 0

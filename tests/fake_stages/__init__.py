@@ -1,0 +1,1 @@
+"""Stage modules for the pipeline runner's tests, imported by dotted key in worker processes."""
