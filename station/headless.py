@@ -245,3 +245,49 @@ def wait_all(runner: PipelineRunner, jobs, timeout: float | None = None) -> bool
         if not runner.wait(j, None if end is None else max(0.0, end - time.monotonic())):
             return False
     return True
+
+
+class ReplayOperator:
+    """What the operator of a recorded session did, in recorded time order: each capture
+    (retakes included: the replay devices hand them out in that order), going back where the
+    operator went back, and each skip with its recorded reason."""
+
+    def __init__(self, session):
+        from core.capture import CaptureModality
+        self.skips = {(int(f.position), s.name): s.reason or "skipped"
+                      for f in session.fingers for s in f.steps if s.status.value == "skipped"}
+        events = []
+        for cap in session.captures(include_retaken=True):
+            if cap.modality != CaptureModality.CONTACT_FRAME:
+                events.append((cap.timestamp, int(cap.position), cap.step))
+        for finger in session.fingers:   # one replayed roll per step (its frames in use)
+            frames = session.captures(finger.position, "contact-roll")
+            if frames:
+                events.append((min(c.timestamp for c in frames), int(finger.position),
+                               "contact-roll"))
+        events.sort(key=lambda e: e[0])
+        self.events = [(p, s) for _t, p, s in events]
+        self.roll_frames = max([len(session.captures(f.position, "contact-roll"))
+                                for f in session.fingers] + [8])
+
+    def next_action(self, snapshot: ProtocolSnapshot):
+        cursor = snapshot.cursor
+        here = (cursor.position, cursor.step) if cursor is not None else None
+        pending_events = set(self.events)
+        if here is not None and here in self.skips and here not in pending_events:
+            return Skip(self.skips.pop(here))
+        if not self.events:
+            return None
+        if here != self.events[0]:
+            return GoTo(*self.events[0])
+        self.events.pop(0)
+        return Capture()
+
+    def before_capture(self, request: CaptureRequest, controller: CaptureController) -> None:
+        pass
+
+    def after_capture(self, outcome: CaptureOutcome, controller: CaptureController) -> None:
+        if not outcome.acknowledged:
+            raise StationError(f"replay: {outcome.request.position:02d} {outcome.request.step}: "
+                               f"the replayed device gave no capture ({outcome.kind}: "
+                               f"{outcome.message})")

@@ -43,7 +43,10 @@ class ExtractResult:
 
 
 def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemplate, list]:
-    from core.templates import template_from_minutiae, write_iso
+    """The image's ISO record, and the minutiae as that record gives them back (whole pixels,
+    2-degree directions): scores are computed from what is stored, so the exported templates
+    give the same scores to any tool that reads them."""
+    from core.templates import read_template, template_from_minutiae, write_iso
 
     result = extractor.extract(image)
     h, w = image.shape
@@ -55,8 +58,11 @@ def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemp
     # 19794-2:2005 has no code for contactless or 3D-rendered images
     record = template_from_minutiae(minutiae, width=w, height=h, ppi=image.ppi,
                                     finger_position=position, impression_type=0)
-    return ExtractedTemplate(name, len(minutiae), write_iso(record), float(image.ppi), None,
-                             None), minutiae
+    iso = write_iso(record)
+    back = read_template(iso)
+    ppi = float(back.x_ppi or image.ppi)       # the record keeps pixels per cm
+    return ExtractedTemplate(name, len(minutiae), iso, ppi, None, None), \
+        list(back.views[0].minutiae)
 
 
 def compute(inputs: FingerInputs, upstream: dict, progress) -> ExtractResult:
