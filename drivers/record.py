@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -21,6 +22,8 @@ from drivers.base import (ContactFrame, ContactSensor, Device, DeviceEvent, Devi
                           PhoneCamera, PhotoResult, RetryResult, Scanner3D, ScanResult,
                           SequenceResult, TriggerEvent, TriggerInput, check_timeout)
 from drivers.errors import DeviceStateError
+
+log = logging.getLogger(__name__)
 
 
 class RecordingError(DeviceStateError):
@@ -85,10 +88,17 @@ class Recorder:
         raise RecordingError(f"recording tap: cannot wrap {type(device).__name__}")
 
     def figures(self, target: Target, result) -> list[dict] | dict:
-        """Quality figures of a result from :attr:`assess` (empty without it)."""
+        """Quality figures of a result from :attr:`assess` (empty without it, or when the
+        assessment fails: a capture is never lost to its quality check)."""
+        empty = [{} for _ in result.frames] if isinstance(result, SequenceResult) else {}
         if self.assess is None:
-            return [{} for _ in result.frames] if isinstance(result, SequenceResult) else {}
-        figures = self.assess(target, result)
+            return empty
+        try:
+            figures = self.assess(target, result)
+        except Exception:
+            log.warning("recording tap: the quality of %s %s could not be assessed; recorded "
+                        "without figures", target.position, target.step, exc_info=True)
+            return empty
         if isinstance(result, SequenceResult):
             figures = list(figures)
             if len(figures) != len(result.frames):

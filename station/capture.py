@@ -653,7 +653,11 @@ class CaptureController:
             request = self.protocol.request()
             if request is None:
                 raise StationError("the protocol is complete; nothing to capture")
-            outcome = self._capture(request)
+            try:
+                outcome = self._capture(request)
+            except FpstationError as exc:   # never let a worker thread die on a bad capture
+                log.warning("capture of %s failed", request.key, exc_info=True)
+                outcome = CaptureOutcome("error", request, message=str(exc))
         finally:
             self._busy.release()
         if outcome.acknowledged:

@@ -469,7 +469,8 @@ class PipelineRunner:
 
         The session is (re)stored in the database as it stands, then the stages run; stages
         already stored for this session and finger by an earlier run are not stored again.
-        Returns a job id. A finger submitted again (after a retake) is processed again.
+        Returns a job id. A finger submitted again (after a retake) is processed again; an
+        earlier job of the same finger that has not finished is cancelled.
         """
         with self._lock:
             if self._closed:
@@ -482,8 +483,13 @@ class PipelineRunner:
             job = _Job(job_id, slot, "", Path(folder), int(position))
             job.states = {s.key: [StageState.QUEUED if s.available else StageState.UNAVAILABLE,
                                   0.0, "" if s.available else s.note] for s in self.infos}
+            earlier = [j for j in self._order if self._jobs[j].folder == job.folder
+                       and self._jobs[j].position == job.position
+                       and not self._jobs[j].done.is_set()]
             self._jobs[job_id] = job
             self._order.append(job_id)
+        for j in earlier:   # a retake made them stale: this job computes from the new captures
+            self.cancel(j)
         self._inbox.put(("prepare", job_id, None))
         return job_id
 

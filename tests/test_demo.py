@@ -1,8 +1,19 @@
-"""The main job end to end on the small profile: every stage leaves its output, and the
-stored session, database and export agree with each other."""
+"""``fpstation demo`` end to end on the small profile: an enrollment through the emulators, the
+protocol, the runner and the database, that ``db verify`` passes and ``fpstation export``
+exports; and crash resume: the demo killed (SIGKILL) during a capture and during processing
+resumes from the last acknowledged capture and ends with the same results."""
 from __future__ import annotations
 
 import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
 
 from core.session import read_session
 from core.templates import read_template
@@ -10,34 +21,145 @@ from db.engine import connect
 from db.verify import verify
 from station.cli import main
 
+REPO = Path(__file__).resolve().parents[1]
+ARGS = ["--fingers", "1", "--profile", "small", "--seed", "3", "--workers", "1"]
 
-def test_demo_small_end_to_end(tmp_path, capsys):
-    out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7", "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    session = read_session(out / "session", verify=True)
-    assert summary["captures"] == len(session.captures()) == 2 + 3 + 10
-    assert summary["import"] == "imported"
-    # every sampled frame and both unwrapped scans gave minutiae
-    assert len(summary["minutiae"]) == 8 + 2 and min(summary["minutiae"].values()) > 10
-    assert 0.0 < summary["genuine_score_contact_median"] <= 1.0
-    for step in ("scan-left", "scan-right"):
-        assert (out / "images" / f"unwrapped-{step}.png").stat().st_size > 1000
+
+def _figures(summary: dict) -> dict:
+    """What must not change between runs: per finger and stage, the stored figures."""
+    out = {}
+    for finger in summary["results"]:
+        for stage, rows in finger["stages"].items():
+            out[(finger["position"], stage)] = sorted(
+                json.dumps({k: v for k, v in row.items() if k != "capture_id"}, sort_keys=True)
+                for row in rows)
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "out"
+    proc = subprocess.run([sys.executable, "-m", "station.cli", "demo", *ARGS, "--out",
+                           str(out), "--json", "-q"], cwd=REPO, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, json.loads(proc.stdout)
+
+
+def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(reference, tmp_path,
+                                                                        capsys):
+    out, summary = reference
+    session = read_session(summary["session"], verify=True)
+    manifest = session.manifest
+    assert manifest.finished is not None and [int(f.position) for f in manifest.fingers] == [1]
+    steps = {s.name: s for s in manifest.fingers[0].steps}
+    assert {s.status.value for s in steps.values()} == {"done"}
+    # captured by the emulated devices, through their real adapters
+    kinds = {c.device.kind for c in manifest.all_captures()}
+    assert kinds == {"scanner-3d", "contact-sensor", "phone-camera"}
+    assert {c.device.model for c in manifest.all_captures()} >= {"SL-EMU structured-light scanner",
+                                                                "FTIR-EMU-640", "browser upload"}
+    assert summary["verify_ok"]
+    (finger,) = summary["results"]
+    unwrap = finger["stages"]["unwrap-generic"]
+    assert sorted(r["figures"]["step"] for r in unwrap) == ["scan-left", "scan-right"]
+    (extract,) = finger["stages"]["extract"]
+    figures = extract["figures"]
+    assert figures["templates"] == 10
+    assert min(figures["minutiae"].values()) > 10
+    assert figures["contact_genuine_median"] > 0.2              # impostors score about 0.05
+    assert min(figures["image_vs_contact"].values()) > 0.08
+    assert set(summary["not_available"]) == {"fusion", "pose", "contact-registration",
+                                             "contactless-registration"} - \
+        set(summary["stages"])
+    # fpstation db verify and fpstation export on the demo's database
+    db_url = summary["database"]
+    assert main(["db", "verify", "--db", db_url, "--data-dir", str(out / "data")]) == 0
+    capsys.readouterr()
+    assert main(["export", "--db", db_url, "--data-dir", str(out / "data"), "--out",
+                 str(tmp_path / "export")]) == 0
+    templates = sorted((tmp_path / "export").rglob("templates/*.fmr"))
+    assert len(templates) == 2 * 10           # ISO and ANSI of 8 frames and 2 unwrapped scans
+    # and the stored template artifacts themselves
+    assert len(list((tmp_path / "export").rglob("artifacts/*template-*.fmr"))) == 10
+    assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
+
+
+def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
+    (tmp_path / "precious.txt").write_text("keep me")
+    assert main(["demo", *ARGS, "--out", str(tmp_path)]) == 1
+    assert "not a demo output folder" in capsys.readouterr().err
+    assert (tmp_path / "precious.txt").exists()
+
+
+def _start(out: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "station.cli", "demo", *ARGS, "--out",
+                             str(out), "--json", "-q"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _kill_when(proc: subprocess.Popen, condition, timeout: float = 600) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise AssertionError(f"the demo ended before the kill: {proc.stderr.read()[-2000:]}")
+        if condition():
+            os.killpg(proc.pid, signal.SIGKILL)   # the demo and its worker processes
+            proc.wait()
+            return
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    raise AssertionError("the kill condition never came")
+
+
+def _listed(out: Path) -> dict:
+    manifests = list((out / "sessions").glob("*/session.json"))
+    if not manifests:
+        return {}
+    try:
+        data = json.loads(manifests[0].read_text())
+    except (ValueError, OSError):
+        return {}
+    return {c["id"]: c["sha256"] for f in data["fingers"] for s in f["steps"]
+            for c in s["captures"]}
+
+
+def _ok_runs(out: Path) -> int:
+    path = out / "fpstation.sqlite3"
+    if not path.exists():
+        return 0
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=1) as con:
+            return con.execute("select count(*) from pipeline_run where status = 'ok'"
+                               ).fetchone()[0]
+    except sqlite3.Error:
+        return 0
+
+
+def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results(reference,
+                                                                                  tmp_path):
+    out = tmp_path / "out"
+    # 1. killed during the capture: after the scans and the first photo were acknowledged
+    proc = _start(out)
+    _kill_when(proc, lambda: len(_listed(out)) >= 3)
+    before = _listed(out)
+    session_dir = next((out / "sessions").iterdir())
+    assert read_session(session_dir, verify=True).manifest.finished is None
+    # 2. restarted: resumes the session, then killed while processing (one stage stored)
+    proc = _start(out)
+    _kill_when(proc, lambda: _ok_runs(out) >= 1)
+    # 3. restarted again: processes what is left and finishes
+    proc = _start(out)
+    stdout, stderr = proc.communicate(timeout=900)
+    assert proc.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout)
+    after = read_session(session_dir, verify=True)
+    kept = {c.id: c.sha256 for c in after.manifest.all_captures()}
+    assert before.items() <= kept.items()          # every acknowledged capture, same bytes
+    assert summary["session"] == str(session_dir) and summary["verify_ok"]
+    assert _figures(summary) == _figures(reference[1])
     database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
     try:
         assert verify(database).ok
     finally:
         database.close()
-    templates = sorted((out / "export").rglob("*.fmr"))
-    # ISO and ANSI templates of the 8 sampled frames and of the 2 unwrapped scans
-    assert len(templates) == 2 * (8 + 2)
-    assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
-    # running again replaces the previous demo output instead of failing
-    assert main(["demo", "--out", str(out), "--profile", "small", "--seed", "7"]) == 0
-
-
-def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
-    (tmp_path / "precious.txt").write_text("keep me")
-    assert main(["demo", "--out", str(tmp_path), "--profile", "small"]) == 1
-    assert "not a demo output folder" in capsys.readouterr().err
-    assert (tmp_path / "precious.txt").exists()

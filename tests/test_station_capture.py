@@ -166,3 +166,25 @@ def test_a_stopped_session_is_offered_and_resumed_with_every_capture(tmp_path, c
     assert unfinished_sessions(tmp_path) == []
     modalities = {cap.modality for cap in after.all_captures()}
     assert modalities == set(CaptureModality)
+
+
+def test_a_failing_quality_check_never_loses_the_capture(tmp_path):
+    from station_fakes import FakeScanner
+
+    def broken(target, result):
+        raise ValueError("assessment bug")
+
+    c = CaptureController({"scanner": FakeScanner()}, sessions_root=tmp_path, assess=broken)
+    try:
+        c.open_devices()
+        assert c.supervisor("scanner").wait_ready(5)
+        c.start_session("P-1", [2])
+        outcome = c.capture()
+        assert outcome.acknowledged and outcome.needs_retake
+        assert any("not measured" in r for r in outcome.quality.reasons)
+        assert read_session(c.session_folder).captures(2, "scan-left")
+        c.skip("scanner jammed")                                   # scan-right
+        outcome = c.capture()                 # photo-frontal: no phone in this station
+        assert outcome.kind == "error" and "no phone is configured" in outcome.message
+    finally:
+        c.close()

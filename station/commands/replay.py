@@ -26,6 +26,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="pipeline worker processes")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--tui", action="store_true",
+                   help="replay in the operator's Textual interface instead of headless")
     p.set_defaults(func=run)
 
 
@@ -93,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
     from station.pipeline import stage_infos
     from station.results import format_table, results_table
 
+    if args.tui:   # the operator's screens on the replay adapters (station/tui)
+        from station.tui.replay import run_replay_tui
+        return int(run_replay_tui(args))
     database = connect(args.db, args.data_dir)
     try:
         folder, results, seconds = replay(args.session, database, out=args.out,
