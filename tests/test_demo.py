@@ -85,11 +85,16 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
 
 
-def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
+def test_demo_refuses_a_foreign_folder_and_a_finished_demo_without_force(reference, tmp_path,
+                                                                        capsys):
     (tmp_path / "precious.txt").write_text("keep me")
-    assert main(["demo", *ARGS, "--out", str(tmp_path)]) == 1
+    assert main(["demo", *ARGS, "--out", str(tmp_path), "--force"]) == 1
     assert "not a demo output folder" in capsys.readouterr().err
     assert (tmp_path / "precious.txt").exists()
+    out, _summary = reference
+    assert main(["demo", *ARGS, "--out", str(out)]) == 1      # finished: refused ...
+    assert "pass --force to replace it" in capsys.readouterr().err
+    assert (out / "demo.json").is_file()                       # ... and left as it was
 
 
 def _start(out: Path) -> subprocess.Popen:
