@@ -79,7 +79,11 @@ class ExportOptions:
     #: With --anonymize: a secret that makes the codes reproducible (HMAC of the pseudonym).
     anonymize_key: str | None = None
     zip: bool = False
-    extractor: str = "fpstation"
+    #: Minutiae of an image that has no stored template: ``minutiae(FingerImage) -> (list of
+    #: Minutia, finger quality 0-100)``. The station passes its extract stage's function
+    #: (``station.stages.extract.image_minutiae``); ``db`` extracts nothing itself. None: such an
+    #: image gets no template (counted in ``ExportSummary.without_template``).
+    minutiae: Callable[[FingerImage], tuple[list, int]] | None = None
     #: Leave out stored files that are missing or damaged (listed in the summary, manifest.json
     #: and export.json) instead of stopping with :class:`ExportIntegrityError`.
     skip_damaged: bool = False
@@ -105,6 +109,8 @@ class ExportSummary:
     bytes: int = 0
     templates: int = 0
     extracted: int = 0
+    #: Images exported without a template (none stored and no ``minutiae`` function given).
+    without_template: int = 0
     problems: list[str] = field(default_factory=list)
     #: Stored files left out with ``skip_damaged``: path in the export, sha256, what it is, why.
     left_out: list[dict] = field(default_factory=list)
@@ -337,7 +343,6 @@ class _Exporter:
         self.opt = options
         self.say = progress or (lambda _m: None)
         self.summary = ExportSummary(options.out)
-        self._extractor = None
         self._key = (options.anonymize_key or secrets.token_hex(32)).encode()
         self._codes: set[str] = set()
         self._code_of: dict[int, str] = {}
@@ -359,13 +364,6 @@ class _Exporter:
             code = f"ANON-{digest[:12].upper()}"
         self._codes.add(code)
         return code
-
-    @property
-    def extractor(self):
-        if self._extractor is None:
-            from core.minutiae import get_extractor
-            self._extractor = get_extractor(self.opt.extractor)
-        return self._extractor
 
     # -- output ------------------------------------------------------------------------------
     def emit(self, name: str, data: bytes, row: dict) -> dict:
@@ -738,8 +736,9 @@ class _Exporter:
 
     def minutiae_for(self, pixels500, scale, modality, stored: Artifact | None,
                      name: str) -> tuple[list, str, int] | None:
-        """The image's minutiae, where they come from and the finger quality (0-100); None when
-        the stored template is damaged and left out."""
+        """The image's minutiae, where they come from and the finger quality (0-100): its
+        stored template's, else the ``minutiae`` function's; None when the stored template is
+        damaged and left out, or when there is neither."""
         if stored is not None and not stored.meta.get("page"):
             from core.templates import read_template
             raw = self.blob_bytes(stored.blob_sha256,
@@ -752,9 +751,12 @@ class _Exporter:
             minutiae = [Minutia(m.x * factor, m.y * factor, m.direction, m.type, m.quality)
                         for v in views for m in v.minutiae]
             return minutiae, "stored", (views[0].finger_quality if views else 0)
-        result = self.extractor.extract(FingerImage(pixels500, EXPORT_PPI, modality))
+        if self.opt.minutiae is None:
+            self.summary.without_template += 1
+            return None
+        minutiae, quality = self.opt.minutiae(FingerImage(pixels500, EXPORT_PPI, modality))
         self.summary.extracted += 1
-        return list(result.minutiae), "extracted", int(round(result.quality))
+        return list(minutiae), "extracted", int(quality)
 
     def templates(self, pixels500, scale, modality, stored, fdir, name, row, impression,
                   position) -> dict:

@@ -225,16 +225,17 @@ def enroll(controller: CaptureController, runner: PipelineRunner | None, driver,
         unsubscribe()
 
 
-def process_session(runner: PipelineRunner, folder: str | Path, *,
-                    positions=None) -> list[int]:
-    """Submit every finger of a recorded session (or ``positions``) whose steps are finished;
-    stages already stored are not run again. Returns the job ids."""
+def process_session(runner: PipelineRunner, folder: str | Path, *, positions=None,
+                    every_finger: bool = False) -> list[int]:
+    """Submit every finger of a recorded session (or ``positions``) whose steps are finished
+    (``every_finger``: whatever their state, for imported sessions); stages already stored
+    are not run again. Returns the job ids. (The TUI calls this on resume, too.)"""
     session = read_session(folder, verify=False)
     jobs = []
     for finger in session.fingers:
         if positions is not None and int(finger.position) not in positions:
             continue
-        if all(s.status.value != "pending" for s in finger.steps):
+        if every_finger or all(s.status.value != "pending" for s in finger.steps):
             jobs.append(runner.submit(folder, int(finger.position)))
     return jobs
 

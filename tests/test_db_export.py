@@ -21,6 +21,7 @@ from db.engine import connect
 from db.export import ExportError, ExportOptions, export, import_export
 from db.importer import (finish_run, import_session, record_result, start_run, store_artifact)
 from db.models import Artifact, CaptureRecord, EnrollmentSession, Finger, Result
+from station.stages.extract import image_minutiae
 
 FIGURES = dict(fusion_error_mm=0.0123, roll_deg=4.5, pitch_deg=-1.25, yaw_deg=0.5,
                pose_confidence=0.9, reprojection_error_px=1.75, score_generic=31.0,
@@ -90,7 +91,7 @@ def _tree(root: Path) -> dict[str, str]:
 def test_export_layout_templates_and_images(database, tmp_path):
     info = _populate(database, tmp_path)
     out = tmp_path / "out"
-    summary = export(database, ExportOptions(out=out))
+    summary = export(database, ExportOptions(minutiae=image_minutiae, out=out))
     assert summary.subjects == 2 and not summary.problems
     manifest = json.loads((out / "manifest.json").read_text())
     marker = json.loads((out / "export.json").read_text())
@@ -144,11 +145,11 @@ def test_export_layout_templates_and_images(database, tmp_path):
 
 def test_export_is_reproducible_folder_and_zip(database, tmp_path):
     _populate(database, tmp_path)
-    export(database, ExportOptions(out=tmp_path / "a"))
-    export(database, ExportOptions(out=tmp_path / "b"))
+    export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "a"))
+    export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "b"))
     assert _tree(tmp_path / "a") == _tree(tmp_path / "b")
-    z1 = export(database, ExportOptions(out=tmp_path / "z1", zip=True)).path
-    z2 = export(database, ExportOptions(out=tmp_path / "z2", zip=True)).path
+    z1 = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "z1", zip=True)).path
+    z2 = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "z2", zip=True)).path
     assert z1.name == "z1.zip" and z1.read_bytes() == z2.read_bytes()
     import zipfile
     with zipfile.ZipFile(z1) as zf:
@@ -161,7 +162,7 @@ def test_export_is_reproducible_folder_and_zip(database, tmp_path):
 def test_anonymize_drops_pseudonyms_and_operators(database, tmp_path):
     _populate(database, tmp_path)
     out = tmp_path / "anon"
-    export(database, ExportOptions(out=out, anonymize=True))
+    export(database, ExportOptions(minutiae=image_minutiae, out=out, anonymize=True))
     for path in out.rglob("*"):
         if path.is_file():
             data = path.read_bytes()
@@ -172,19 +173,19 @@ def test_anonymize_drops_pseudonyms_and_operators(database, tmp_path):
     assert codes == sorted(codes)                             # order tells nothing of pseudonyms
     assert all(sess["operator"] is None for s in manifest["subjects"] for sess in s["sessions"])
     again = tmp_path / "anon2"
-    export(database, ExportOptions(out=again, anonymize=True))
+    export(database, ExportOptions(minutiae=image_minutiae, out=again, anonymize=True))
     codes2 = [s["code"] for s in json.loads((again / "manifest.json").read_text())["subjects"]]
     assert set(codes2).isdisjoint(codes)                      # random codes by default
     k1, k2 = tmp_path / "k1", tmp_path / "k2"
-    export(database, ExportOptions(out=k1, anonymize=True, anonymize_key="s3cret"))
-    export(database, ExportOptions(out=k2, anonymize=True, anonymize_key="s3cret"))
+    export(database, ExportOptions(minutiae=image_minutiae, out=k1, anonymize=True, anonymize_key="s3cret"))
+    export(database, ExportOptions(minutiae=image_minutiae, out=k2, anonymize=True, anonymize_key="s3cret"))
     assert _tree(k1) == _tree(k2)                            # with a key: reproducible
 
 
 def test_round_trip_import_export_reimport(database, tmp_path):
     _populate(database, tmp_path)
     out = tmp_path / "out"
-    export(database, ExportOptions(out=out))
+    export(database, ExportOptions(minutiae=image_minutiae, out=out))
 
     def snapshot(db):
         with db.read_session() as s:
@@ -218,7 +219,7 @@ def test_round_trip_import_export_reimport(database, tmp_path):
         assert import_export(other, out) == {"sessions": 2, "results": 0, "artifacts": 0}
         assert snapshot(other) == original
         # and exporting the copy gives the same bytes as exporting the original
-        export(other, ExportOptions(out=tmp_path / "out2"))
+        export(other, ExportOptions(minutiae=image_minutiae, out=tmp_path / "out2"))
         assert _tree(tmp_path / "out2") == _tree(out)
     finally:
         other.close()
@@ -226,17 +227,18 @@ def test_round_trip_import_export_reimport(database, tmp_path):
 
 def test_subject_filter_and_errors(database, tmp_path):
     _populate(database, tmp_path)
-    summary = export(database, ExportOptions(out=tmp_path / "one", subjects=["SUBJ-00012"],
-                                             parts=("iso",)))
+    summary = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "one",
+                                             subjects=["SUBJ-00012"], parts=("iso",)))
     manifest = json.loads((tmp_path / "one" / "manifest.json").read_text())
     assert [s["pseudonym"] for s in manifest["subjects"]] == ["SUBJ-00012"]
     assert summary.files == summary.templates and not list((tmp_path / "one").rglob("*.png"))
     with pytest.raises(ExportError, match="no subject NOBODY"):
-        export(database, ExportOptions(out=tmp_path / "none", subjects=["NOBODY"]))
+        export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "none",
+                                       subjects=["NOBODY"]))
     with pytest.raises(ExportError, match="holds an export; choose a new --out, or pass --force"):
-        export(database, ExportOptions(out=tmp_path / "one"))
+        export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "one"))
     with pytest.raises(ExportError, match="unknown export format"):
-        ExportOptions(out=tmp_path / "x", parts=("pdf",))
+        ExportOptions(minutiae=image_minutiae, out=tmp_path / "x", parts=("pdf",))
 
 
 def test_export_command_and_reimport_command(db_url, data_dir, tmp_path):
@@ -279,7 +281,7 @@ def test_multipage_sequence_exports_its_sampled_pages(database, tmp_path):
         w.mark_step(3, "contact-roll", "done")
     import_session(database, folder)
     out = tmp_path / "out"
-    export(database, ExportOptions(out=out, parts=("png", "iso")))
+    export(database, ExportOptions(minutiae=image_minutiae, out=out, parts=("png", "iso")))
     images = json.loads((out / "manifest.json").read_text())["subjects"][0]["fingers"][0]["images"]
     assert [i["name"][-4:] for i in images] == ["p000", "p001", "p003", "p005", "p006", "p008",
                                                 "p010", "p011"]
@@ -289,25 +291,46 @@ def test_multipage_sequence_exports_its_sampled_pages(database, tmp_path):
 
 
 def test_unwrapped_scans_are_stored_and_exported(database, tmp_path):
-    from db.importer import unwrap_scans
-    from db.models import PipelineRun
+    """The pipeline runner's unwrap stage (db runs no stage) stores one scan and the reason the
+    other could not be unwrapped; the export writes the stored image and its template."""
+    from db.models import PipelineRun, Result
     from db_helpers import ridged_ply
+    from station.pipeline import PipelineRunner, StageState
+    from station.stages.extract import image_minutiae
     folder = make_session(tmp_path / "s", seed=31, png_size=64,
                           scan=lambda k, step: ridged_ply(k) if step == "scan-left" else tiny_ply(k))
     import_session(database, folder)
-    assert unwrap_scans(database) == {"unwrapped": 1, "failed": 1}
-    assert unwrap_scans(database) == {"unwrapped": 0, "failed": 1}   # the good one is not redone
+    order = (("unwrap", "unwrap", None),)
+    with PipelineRunner(database, workers=1, stages=order) as runner:
+        first = runner.submit(folder, 2)
+        assert runner.wait(first, 300)
+        again = runner.submit(folder, 2)
+        assert runner.wait(again, 120)
+        assert runner.job_state(first).state("unwrap") == StageState.DONE
+        assert runner.job_state(again).state("unwrap") == StageState.STORED   # not redone
     with database.read_session() as s:
         runs = s.scalars(select(PipelineRun).order_by(PipelineRun.id)).all()
-        assert [r.status for r in runs] == ["ok", "failed", "failed"]
-        assert "too sparse" in runs[1].error_message and runs[0].duration_s > 0
+        assert [(r.stage, r.status) for r in runs] == [("unwrap-generic", "ok")]
+        assert runs[0].duration_s > 0
+        reasons = s.scalars(select(Result.reason).where(Result.reason.is_not(None))).all()
+        assert len(reasons) == 1 and "too sparse" in reasons[0]
         image = s.scalar(select(Artifact).where(Artifact.kind == "image"))
         assert image.subtype == "unwrapped-3d" and image.ppi == 500.0
     out = tmp_path / "out"
-    export(database, ExportOptions(out=out))
+    export(database, ExportOptions(minutiae=image_minutiae, out=out))
     finger = json.loads((out / "manifest.json").read_text())["subjects"][0]["fingers"][0]
     unwrapped = [i for i in finger["images"] if i.get("artifact") == image.id]
     assert len(unwrapped) == 1
     assert read_template(out / unwrapped[0]["iso"]["path"]).minutiae_count == unwrapped[0]["minutiae"]
     assert [r["status"] for r in json.loads((out / "manifest.json").read_text())
             ["subjects"][0]["pipeline_runs"]] == ["ok"]   # runs that made exported things
+
+
+def test_the_export_extracts_nothing_itself(database, tmp_path):
+    """db runs no pipeline stage: without stored templates and without the station's minutiae
+    function, images are exported without templates (and counted)."""
+    import_session(database, make_session(tmp_path / "s", seed=41, png_size=128))
+    summary = export(database, ExportOptions(out=tmp_path / "out", parts=("png", "iso")))
+    assert summary.templates == 0 and summary.extracted == 0 and summary.without_template == 8
+    assert not list((tmp_path / "out").rglob("*.fmr"))
+    assert len(list((tmp_path / "out").rglob("images/*.png"))) == 8

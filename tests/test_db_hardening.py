@@ -22,6 +22,7 @@ from db.errors import WriteConflictError
 from db.export import ExportIntegrityError, ExportOptions, export
 from db.importer import _retrying, import_session
 from db.models import CaptureRecord, EnrollmentSession
+from station.stages.extract import image_minutiae
 
 
 def _clean_env(tmp_path: Path) -> dict:
@@ -121,7 +122,7 @@ def test_the_output_folder_appears_only_when_complete(database, tmp_path):
     def progress(_msg):
         seen.append(out.exists())
 
-    export(database, ExportOptions(out=out, parts=("raw",)), progress=progress)
+    export(database, ExportOptions(minutiae=image_minutiae, out=out, parts=("raw",)), progress=progress)
     assert seen == [False] and (out / "export.json").is_file()
     # interrupted (here: by the user) -> nothing at --out and no temporary sibling
     out2 = tmp_path / "x" / "out2"
@@ -130,7 +131,7 @@ def test_the_output_folder_appears_only_when_complete(database, tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        export(database, ExportOptions(out=out2, parts=("raw",)), progress=interrupt)
+        export(database, ExportOptions(minutiae=image_minutiae, out=out2, parts=("raw",)), progress=interrupt)
     assert _siblings(out2.parent) == []
 
 
@@ -258,9 +259,9 @@ def test_exports_are_private_to_the_owner_by_default(database, tmp_path, group):
     import_session(database, make_session(tmp_path / "s", seed=50, png_size=32))
     old = os.umask(0o022)   # a typical umask would leave files world-readable
     try:
-        out = export(database, ExportOptions(out=tmp_path / "out", parts=("raw", "png"),
+        out = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "out", parts=("raw", "png"),
                                              group_readable=group)).path
-        z = export(database, ExportOptions(out=tmp_path / "z", parts=("raw", "png"), zip=True,
+        z = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "z", parts=("raw", "png"), zip=True,
                                            group_readable=group)).path
     finally:
         os.umask(old)
@@ -296,7 +297,7 @@ def test_exported_templates_carry_the_finger_quality(database, tmp_path):
         w.mark_step(2, "contact-roll", "done")
     import_session(database, tmp_path / "s")
     out = tmp_path / "out"
-    export(database, ExportOptions(out=out, parts=("png", "iso", "ansi")))
+    export(database, ExportOptions(minutiae=image_minutiae, out=out, parts=("png", "iso", "ansi")))
     images = json.loads((out / "manifest.json").read_text())["subjects"][0]["fingers"][0]["images"]
     extractor = get_extractor("fpstation")
     qualities = []

@@ -17,6 +17,7 @@ from db.export import ExportOptions, export, import_export
 from db.importer import import_session, record_result
 from db.models import CaptureRecord, Finger, Result
 from db.verify import verify
+from station.stages.extract import image_minutiae
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_phantom_import_export_reimport(database, tmp_path, phantom_session):
     record_result(database, finger_id, "pose", roll_deg=3.25, pitch_deg=-0.5, yaw_deg=1.0,
                   pose_confidence=0.75, figures={"slices": 31})
     out = tmp_path / "export"
-    summary = export(database, ExportOptions(out=out))
+    summary = export(database, ExportOptions(minutiae=image_minutiae, out=out))
     assert not summary.problems, summary.problems
     manifest = json.loads((out / "manifest.json").read_text())
     finger = manifest["subjects"][0]["fingers"][0]

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from db_helpers import data_dir, database, db_url  # noqa: F401
+from station.stages.extract import image_minutiae
 
 
 @settings(max_examples=300, deadline=None)
@@ -88,7 +89,7 @@ def test_the_export_reads_sequence_pages_with_the_image_reader(database, tmp_pat
         w.mark_step(3, "contact-roll", "done")
     import_session(database, tmp_path / "s")
     out = tmp_path / "out"
-    export(database, ExportOptions(out=out, parts=("png",)))
+    export(database, ExportOptions(minutiae=image_minutiae, out=out, parts=("png",)))
     images = json.loads((out / "manifest.json").read_text())["subjects"][0]["fingers"][0]["images"]
     assert len(images) == 8
     for page, image in enumerate(images):

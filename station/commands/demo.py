@@ -166,7 +166,9 @@ def run(args: argparse.Namespace) -> int:
             target = out / "export"
             if target.exists():
                 shutil.rmtree(target)
-            export_summary = export(database, ExportOptions(out=target))
+            from station.stages.extract import image_minutiae
+            export_summary = export(database, ExportOptions(out=target,
+                                                            minutiae=image_minutiae))
             timings["export"] = time.perf_counter() - t
         results = session_results(database, sid)
     finally:

@@ -47,6 +47,7 @@ def _run(args: argparse.Namespace) -> int:
     from db.engine import connect
     from db.export import ExportOptions, export
     from station.errors import UsageError
+    from station.stages.extract import image_minutiae
     from station.wording import count
 
     if args.anonymize_key and not args.anonymize:
@@ -58,7 +59,7 @@ def _run(args: argparse.Namespace) -> int:
     options = ExportOptions(out=args.out, subjects=subjects, parts=parts, anonymize=args.anonymize,
                             anonymize_key=args.anonymize_key, zip=args.zip,
                             skip_damaged=args.skip_damaged, group_readable=args.group_readable,
-                            replace=args.force)
+                            replace=args.force, minutiae=image_minutiae)
 
     def say(msg: str) -> None:
         if not args.quiet:

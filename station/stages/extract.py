@@ -42,6 +42,24 @@ class ExtractResult:
     image_vs_contact: dict
 
 
+_EXTRACTOR = None
+
+
+def _extractor():
+    global _EXTRACTOR
+    if _EXTRACTOR is None:
+        from core.minutiae import get_extractor
+        _EXTRACTOR = get_extractor(PARAMETERS["extractor"])
+    return _EXTRACTOR
+
+
+def image_minutiae(image) -> tuple[list, int]:
+    """(minutiae, finger quality 0-100) of a FingerImage with the stage's extractor: what the
+    export uses for an image that has no stored template."""
+    result = _extractor().extract(image)
+    return list(result.minutiae), int(round(result.quality))
+
+
 def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemplate, list]:
     """The image's ISO record, and the minutiae as that record gives them back (whole pixels,
     2-degree directions): scores are computed from what is stored, so the exported templates
@@ -57,7 +75,8 @@ def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemp
     # impression 0 (live-scan plain) for every image, as the export writes it: ISO/IEC
     # 19794-2:2005 has no code for contactless or 3D-rendered images
     record = template_from_minutiae(minutiae, width=w, height=h, ppi=image.ppi,
-                                    finger_position=position, impression_type=0)
+                                    finger_position=position, impression_type=0,
+                                    finger_quality=int(round(result.quality)))
     iso = write_iso(record)
     back = read_template(iso)
     ppi = float(back.x_ppi or image.ppi)       # the record keeps pixels per cm
@@ -66,7 +85,6 @@ def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemp
 
 
 def compute(inputs: FingerInputs, upstream: dict, progress) -> ExtractResult:
-    from core.minutiae import get_extractor
     from core.minutiae.match import match
 
     images = [StageImage(f"frame-{ref.frame_index:03d}", img, capture=ref.id)
@@ -78,7 +96,7 @@ def compute(inputs: FingerInputs, upstream: dict, progress) -> ExtractResult:
             images.extend(result.images())
     if not images:
         raise StageDeclined("no template: no contact frame and no rendered image")
-    extractor = get_extractor(PARAMETERS["extractor"])
+    extractor = _extractor()
     templates, minutiae = [], []
     for k, item in enumerate(images):
         progress(0.8 * k / len(images), f"minutiae of {item.name}")

@@ -38,7 +38,10 @@ class UnwrappedScan:
 
 @dataclass(frozen=True)
 class UnwrapResult:
+    """The scans unwrapped, and those that could not be (step, capture id, why)."""
+
     scans: tuple[UnwrappedScan, ...]
+    failed: tuple[tuple[str, str, str], ...] = ()
 
     def images(self) -> tuple[StageImage, ...]:
         """The unwrapped images, for the template stage."""
@@ -62,17 +65,28 @@ def unwrap_cloud(cloud, *, radius_mm: float = 0.15, ppi: float = 500.0):
 
 
 def compute(inputs: FingerInputs, upstream: dict, progress) -> UnwrapResult:
+    """Each scan on its own: one that cannot be unwrapped (too sparse, malformed) is listed in
+    ``failed`` and the other is still unwrapped; declined when none can be."""
+    from core.errors import FpstationError
+
     steps = [s for s in ("scan-left", "scan-right") if s in inputs.scans]
     if not steps:
         raise StageDeclined("not unwrapped: both scans were skipped")
-    out = []
+    out, failed = [], []
     for k, step in enumerate(steps):
         progress(k / len(steps), f"unwrapping {step}")
-        cloud = inputs.load_scan(step)
-        image, png, sidecar = unwrap_cloud(cloud, radius_mm=PARAMETERS["radius_mm"],
-                                           ppi=PARAMETERS["ppi"])
-        out.append(UnwrappedScan(step, inputs.scans[step].id, image, png, sidecar, len(cloud)))
-    return UnwrapResult(tuple(out))
+        ref = inputs.scans[step]
+        try:
+            cloud = inputs.load_scan(step)
+            image, png, sidecar = unwrap_cloud(cloud, radius_mm=PARAMETERS["radius_mm"],
+                                               ppi=PARAMETERS["ppi"])
+        except FpstationError as exc:
+            failed.append((step, ref.id, str(exc)))
+            continue
+        out.append(UnwrappedScan(step, ref.id, image, png, sidecar, len(cloud)))
+    if not out:
+        raise StageDeclined("not unwrapped: " + "; ".join(f"{s}: {m}" for s, _c, m in failed))
+    return UnwrapResult(tuple(out), tuple(failed))
 
 
 def store(ctx: StoreContext, result: UnwrapResult) -> None:
@@ -94,3 +108,7 @@ def store(ctx: StoreContext, result: UnwrapResult) -> None:
                                "points": scan.points,
                                "foreground_mm2": round(float(scan.image.foreground.sum())
                                                        * (25.4 / scan.image.ppi) ** 2, 3)})
+    for step, capture_id, why in result.failed:
+        record_result(ctx.database, ctx.finger_id, ctx.stage, session_id=ctx.session_id,
+                      pipeline_run_id=ctx.run_id, capture_id=ctx.capture_id(capture_id),
+                      method="generic", reason=f"not unwrapped: {why}", figures={"step": step})
