@@ -168,7 +168,7 @@ RULES: dict[str, tuple[Rule, ...]] = {
     "contact-frame": (
         Rule("roll_frames_with_contact", ">=", 0.8, "of frames", "the finger left the glass "
              "during the roll; roll again, keeping contact"),
-        Rule("roll_contact_area_mm2", ">=", 0.7, "of the finger's usual area", "too little "
+        Rule("roll_contact_area_mm2", ">=", 0.63, "of the finger's usual area", "too little "
              "contact: press a little harder and roll again"),
         Rule("roll_ridge_clarity", ">=", 0.45, "", "the ridges of the sampled frames are not "
              "clear (dry, wet or smudged); clean the glass and roll again"),
@@ -178,10 +178,10 @@ RULES: dict[str, tuple[Rule, ...]] = {
 
 #: Usual contact area (mm^2) of a sampled frame of a normal-pressure roll, per finger kind
 #: (median of phantom rolls; docs/quality.md). The contact-area rule is relative to it.
-USUAL_CONTACT_MM2 = {"thumb": 275.0, "index": 200.0, "middle": 175.0, "ring": 190.0,
-                     "little": 165.0}
-#: Used when the finger kind is not known.
-USUAL_CONTACT_DEFAULT_MM2 = 165.0
+USUAL_CONTACT_MM2 = {"thumb": 234.0, "index": 190.0, "middle": 199.0, "ring": 186.0,
+                     "little": 171.0}
+#: Used when the finger kind is not known (the smallest: a little finger's).
+USUAL_CONTACT_DEFAULT_MM2 = 171.0
 
 
 def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, float]], *,

@@ -22,12 +22,40 @@ HELP = ("capture quality verdicts on phantoms: degraded captures (low pressure, 
 #: Low contact pressure of the degraded rolls (relative; 1.0 is normal).
 LOW_PRESSURE = 0.35
 
-#: modality -> list of (case name, simulate_finger option, value); an option the generator does
-#: not have yet is reported as not available.
+
+def _low_pressure(params) -> dict | None:
+    return {"pressure": LOW_PRESSURE}
+
+
+def _weak_relief(params) -> dict | None:
+    return {"weak_relief": True}
+
+
+def _holed_scan(params) -> dict | None:
+    """Many large holes in both scans (issue 12's scan conditions, once the generator has them)."""
+    if "scan_conditions" not in params:
+        return None
+    from core.phantom.scan import ScanConditions
+    holed = ScanConditions(holes=(8, 12), hole_radius_mm=(1.5, 2.5))
+    return {"scan_conditions": {"scan-left": holed, "scan-right": holed}}
+
+
+def _blurred_photo(params) -> dict | None:
+    """A defocused phone (issue 15's photo conditions, once the generator has them)."""
+    if "photo_conditions" not in params:
+        return None
+    from core.phantom.photo import PHOTO_VIEWS, PhotoConditions
+    blurred = PhotoConditions(defocus_px=(6.0, 8.0))
+    return {"photo_conditions": {view: blurred for view in PHOTO_VIEWS}}
+
+
+#: modality -> (case name, generator options for it or None when the generator has no such
+#: option yet, what the option is).
 DEGRADATIONS = {
-    "contact-frame": [("low-pressure", "pressure", LOW_PRESSURE)],
-    "scan-3d": [("weak-relief", "weak_relief", True), ("holed-scan", "scan_holes", True)],
-    "photo": [("blurred-photo", "photo_blur", True)],
+    "contact-frame": [("low-pressure", _low_pressure, f"pressure={LOW_PRESSURE}")],
+    "scan-3d": [("weak-relief", _weak_relief, "weak_relief=True"),
+                ("holed-scan", _holed_scan, "scan_conditions: 8-12 holes of 1.5-2.5 mm")],
+    "photo": [("blurred-photo", _blurred_photo, "photo_conditions: defocus 6-8 px")],
 }
 
 
@@ -41,18 +69,22 @@ def _generator_options() -> set[str]:
     return set(inspect.signature(simulate_finger).parameters)
 
 
-def figures_of(finger) -> dict[str, list]:
+def figures_of(finger, modalities=tuple(DEGRADATIONS)) -> dict[str, list]:
     """Quality figures of every capture of a simulated finger, by modality (a roll is one)."""
     from core import quality
     from core.session import sample_indices
 
-    frames = finger.contact.frames
-    out = {"scan-3d": [quality.scan_quality(s.cloud) for s in finger.scans],
-           "photo": [quality.photo_quality(cv2.cvtColor(
-               cv2.imdecode(np.frombuffer(p.jpeg, np.uint8), cv2.IMREAD_COLOR),
-               cv2.COLOR_BGR2RGB)) for p in finger.photos],
-           "contact-frame": [quality.roll_quality(list(frames), sample_indices(len(frames)),
-                                                  nfiq=False)]}
+    out = {}
+    if "scan-3d" in modalities:
+        out["scan-3d"] = [quality.scan_quality(s.cloud) for s in finger.scans]
+    if "photo" in modalities:
+        out["photo"] = [quality.photo_quality(cv2.cvtColor(
+            cv2.imdecode(np.frombuffer(p.jpeg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
+            for p in finger.photos]
+    if "contact-frame" in modalities:
+        frames = finger.contact.frames
+        out["contact-frame"] = [quality.roll_quality(list(frames), sample_indices(len(frames)),
+                                                     nfiq=False)]
     return out
 
 
@@ -61,12 +93,15 @@ def run(args, progress) -> dict:
     from core.phantom.simulate import FULL, SMALL, simulate_finger
 
     profile = FULL if args.profile == "full" else SMALL
-    options = _generator_options()
-    normal = {m: [] for m in DEGRADATIONS}
-    degraded = {m: {name: [] for name, _opt, _v in cases} for m, cases in DEGRADATIONS.items()}
-    missing = {m: [f"{name} (option {opt!r} not in the generator yet)"
-                   for name, opt, _v in cases if opt not in options]
+    params = _generator_options()
+    options = {m: [(name, make(params), what) for name, make, what in cases]
                for m, cases in DEGRADATIONS.items()}
+    normal = {m: [] for m in DEGRADATIONS}
+    degraded = {m: {name: [] for name, _o, _w in cases if _o is not None}
+                for m, cases in options.items()}
+    missing = {m: [f"{name} ({what}: not in the generator yet)"
+                   for name, opts, what in cases if opts is None]
+               for m, cases in options.items()}
     seeds, kinds = [], []
     start = time.perf_counter()
     for seed, kind in phantom_cases(args, progress):
@@ -75,11 +110,11 @@ def run(args, progress) -> dict:
         figs = figures_of(simulate_finger(seed, kind, profile))
         for m in DEGRADATIONS:
             normal[m] += [quality.judge(m, f, kind=kind).passed for f in figs[m]]
-        for m, cases in DEGRADATIONS.items():
-            for name, opt, value in cases:
-                if opt not in options:
+        for m, cases in options.items():
+            for name, opts, _what in cases:
+                if opts is None:
                     continue
-                bad = figures_of(simulate_finger(seed, kind, profile, **{opt: value}))
+                bad = figures_of(simulate_finger(seed, kind, profile, **opts), (m,))
                 degraded[m][name] += [not quality.judge(m, f, kind=kind).passed
                                       for f in bad[m]]
     by_modality = {}
@@ -96,5 +131,7 @@ def run(args, progress) -> dict:
             "not_available": missing[m],
         }
     return {"seeds": seeds, "kinds": kinds, "profile": profile.name,
-            "low_pressure": LOW_PRESSURE, "by_modality": by_modality,
+            "degradations": {m: {name: what for name, _o, what in cases}
+                             for m, cases in options.items()},
+            "by_modality": by_modality,
             "seconds": time.perf_counter() - start}
