@@ -160,15 +160,15 @@ RULES: dict[str, tuple[Rule, ...]] = {
     "photo": (
         Rule("finger_width_fraction", ">=", 0.2, "of the width", "the finger is too small "
              "in the photo; hold the phone closer"),
-        Rule("sharpness", ">=", 0.76, "", "the photo is blurred; hold still, let the phone "
+        Rule("sharpness", ">=", 0.03, "", "the photo is blurred; hold still, let the phone "
              "focus, and take it again"),
-        Rule("ridge_contrast", ">=", 0.08, "", "no clear ridges in the photo; improve the "
+        Rule("ridge_contrast", ">=", 0.1, "", "no clear ridges in the photo; improve the "
              "light and take it again"),
     ),
     "contact-frame": (
         Rule("roll_frames_with_contact", ">=", 0.8, "of frames", "the finger left the glass "
              "during the roll; roll again, keeping contact"),
-        Rule("roll_contact_area_mm2", ">=", 0.63, "of the finger's usual area", "too little "
+        Rule("roll_contact_area_mm2", ">=", 0.62, "of the finger's usual area", "too little "
              "contact: press a little harder and roll again"),
         Rule("roll_ridge_clarity", ">=", 0.45, "", "the ridges of the sampled frames are not "
              "clear (dry, wet or smudged); clean the glass and roll again"),
@@ -178,10 +178,10 @@ RULES: dict[str, tuple[Rule, ...]] = {
 
 #: Usual contact area (mm^2) of a sampled frame of a normal-pressure roll, per finger kind
 #: (median of phantom rolls; docs/quality.md). The contact-area rule is relative to it.
-USUAL_CONTACT_MM2 = {"thumb": 234.0, "index": 190.0, "middle": 199.0, "ring": 186.0,
-                     "little": 171.0}
+USUAL_CONTACT_MM2 = {"thumb": 214.0, "index": 172.0, "middle": 180.0, "ring": 168.0,
+                     "little": 154.0}
 #: Used when the finger kind is not known (the smallest: a little finger's).
-USUAL_CONTACT_DEFAULT_MM2 = 171.0
+USUAL_CONTACT_DEFAULT_MM2 = 154.0
 
 
 def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, float]], *,
@@ -241,7 +241,8 @@ def scan_quality(cloud, *, cell_mm: float = 0.25, radius_mm: float = 0.15,
     shape = tuple(idx.max(axis=0)[::-1] + 1)
     occupied = np.zeros(shape, bool)
     occupied[idx[:, 1], idx[:, 0]] = True
-    filled = ndimage.binary_fill_holes(ndimage.binary_closing(occupied, iterations=1))
+    closed = ndimage.binary_closing(np.pad(occupied, 2), iterations=1)[2:-2, 2:-2]
+    filled = ndimage.binary_fill_holes(closed | occupied)
     area = float(filled.sum()) * cell_mm ** 2
     holes = float((filled & ~occupied).sum()) / max(1.0, float(filled.sum()))
     vis = visualize(cloud, radius_mm, ppi)
@@ -316,11 +317,12 @@ def photo_quality(image: np.ndarray) -> dict[str, float]:
 
     - ``finger_width_px`` and ``finger_width_fraction`` (of the photo's width): median width of
       the finger over the middle third of its rows;
-    - ``sharpness``: focus at the ridge scale. For each block of two ridge periods,
-      ``1 - E(blur(g)) / E(g)`` where ``E`` is the mean squared gradient and ``blur`` a Gaussian
-      of ``p / 4``: in focus, the ridges lose much of their gradient energy to that blur; already
-      blurred, little. The figure is the 90th percentile over the finger's blocks (the in-focus
-      part of the pad, since a macro photo is sharp only near its focus distance);
+    - ``sharpness``: ridge modulation at the ridge scale: per block of two ridge periods, the
+      standard deviation of the grey level band-passed around the ridge period (difference of
+      Gaussians of ``p / 6`` and ``p / 2``, which leaves out both the shading and the pixel
+      noise) over the block's mean grey level; the 90th percentile over the finger's blocks (a
+      macro photo is sharp only near its focus distance). Defocus and motion blur flatten the
+      ridges, sensor noise added after the blur does not bring them back;
     - ``ridge_contrast``: :func:`ridge_clarity` over the finger with blocks of two periods.
     """
     img = np.asarray(image)
@@ -345,22 +347,17 @@ def photo_quality(image: np.ndarray) -> dict[str, float]:
         inner = mask
     g = grey.astype(np.float32)
 
-    def grad2(a: np.ndarray) -> np.ndarray:
-        gx = cv2.Sobel(a, cv2.CV_32F, 1, 0, ksize=3)
-        gy = cv2.Sobel(a, cv2.CV_32F, 0, 1, ksize=3)
-        return gx * gx + gy * gy
-
-    e0 = grad2(g)
-    e1 = grad2(cv2.GaussianBlur(g, (0, 0), period / 4.0))
+    band = cv2.GaussianBlur(g, (0, 0), period / 6.0) - cv2.GaussianBlur(g, (0, 0), period / 2.0)
     hb, wb = g.shape[0] // block, g.shape[1] // block
 
     def tiles(a: np.ndarray) -> np.ndarray:
         return a[:hb * block, :wb * block].reshape(hb, block, wb, block).mean(axis=(1, 3))
 
     fg = tiles(inner.astype(np.float32)) >= 0.9
-    t0, t1 = tiles(e0), tiles(e1)
-    ok = fg & (t0 > 1e-3)
-    sharp = float(np.percentile(1.0 - t1[ok] / t0[ok], 90)) if ok.any() else 0.0
+    mean = tiles(g)
+    spread = np.sqrt(np.maximum(tiles(band * band) - tiles(band) ** 2, 0.0))
+    ok = fg & (mean > 5.0)
+    sharp = float(np.percentile(spread[ok] / mean[ok], 90)) if ok.any() else 0.0
     clarity = ridge_clarity(grey, inner, ppi=block / 0.8 * MM_PER_INCH)
     return {"finger_width_px": round(width, 2),
             "finger_width_fraction": round(width / grey.shape[1], 5),
@@ -386,7 +383,10 @@ def contact_mask(grey: np.ndarray, ppi: float = 500.0, *, step: int = 1) -> np.n
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     m = cv2.morphologyEx(m, cv2.MORPH_OPEN, disc)
     m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disc, iterations=2)
-    return ndimage.binary_fill_holes(m > 0)
+    m = ndimage.binary_fill_holes(m > 0).astype(np.uint8)
+    # the spread window reaches half its width past the print: take that margin off again
+    half = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k // 2 * 2 + 1, k // 2 * 2 + 1))
+    return cv2.erode(m, half) > 0
 
 
 def frame_quality(grey: np.ndarray, ppi: float = 500.0, *, clarity: bool = True,
