@@ -209,7 +209,8 @@ def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, fl
             rule = Rule(rule.figure, rule.op, round(rule.threshold * usual, 1), "mm^2", rule.why)
         ok = value is not None and math.isfinite(float(value)) and rule.passes(float(value))
         shown = "not measured" if value is None else f"{float(value):.3g}"
-        text = f"{rule.figure} {shown} (needs {rule.op} {rule.threshold:g}{' ' + rule.unit if rule.unit else ''}): {rule.why}"
+        unit = f" {rule.unit}" if rule.unit else ""
+        text = f"{rule.figure} {shown} (needs {rule.op} {rule.threshold:g}{unit}): {rule.why}"
         checks.append(Check(rule.figure, None if value is None else float(value), rule.op,
                             rule.threshold, rule.unit, ok, text))
     keep = {k: float(v) for k, v in merged.items()}

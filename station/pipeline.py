@@ -629,7 +629,8 @@ class PipelineRunner:
                 log.exception("pipeline job %d (finger %d)", job_id, job.position)
                 for key, (state, _p, _m) in list(job.states.items()):
                     if state not in StageState.FINAL:
-                        self._set(job, key, StageState.FAILED, message=f"{type(exc).__name__}: {exc}")
+                        self._set(job, key, StageState.FAILED,
+                                  message=f"{type(exc).__name__}: {exc}")
 
     def _prepare(self, job: _Job) -> None:
         """Store the session as it stands, find what is stored already, start the worker."""

@@ -12,7 +12,7 @@ from typing import Iterable, Sequence
 
 from core.capture import CaptureModality
 from core.finger import FingerPosition
-from core.session_manifest import (PROTOCOL_STEPS, SAMPLED_FRAME_COUNT, STEP_NAMES,
+from core.session_manifest import (SAMPLED_FRAME_COUNT, STEP_NAMES,
                                    SessionCapture, SessionManifest, StepStatus, current_captures,
                                    protocol_step)
 from station.errors import StationError

@@ -110,10 +110,15 @@ def _fmt(value, digits: int = 3) -> str:
 
 
 #: Columns of the results table: (header, stage name, how to get the text from a StageResult).
+def _unwrap_text(r: StageResult) -> str:
+    """``366x589 353x588`` (px, per scan), ``failed`` for a scan that could not be unwrapped."""
+    return " ".join("failed" if row.get("reason") else
+                    f"{row['figures'].get('width_px')}x{row['figures'].get('height_px')}"
+                    for row in r.rows)
+
+
 COLUMNS = (
-    ("unwrap", "unwrap-generic", lambda r: "x".join(
-        f"{row['figures'].get('width_px')}" for row in r.rows[:1]) + " px"
-        + (f" ({len(r.rows)} scans)" if len(r.rows) != 1 else "")),
+    ("unwrap px", "unwrap-generic", _unwrap_text),
     ("fusion mm", "fusion", lambda r: _fmt(r.value("fusion_error_mm"))),
     ("roll/pitch/yaw deg", "pose", lambda r: "/".join(
         _fmt(r.value(k), 2) for k in ("roll_deg", "pitch_deg", "yaw_deg"))

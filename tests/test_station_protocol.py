@@ -217,7 +217,8 @@ def test_resume_after_an_interrupted_session_starts_at_the_first_open_step(tmp_p
     again = Bench(tmp_path / "s", resume=True)
     q = Protocol.from_manifest(read_session(tmp_path / "s").manifest)
     assert q.snapshot() == p.snapshot()
-    assert q.cursor == StepKey(7, "photo-frontal") and q.last_acknowledged == StepKey(7, "scan-right")
+    assert q.cursor == StepKey(7, "photo-frontal")
+    assert q.last_acknowledged == StepKey(7, "scan-right")
     while q.request() is not None:
         again.capture(q)
     again.writer.finish()
