@@ -172,8 +172,12 @@ RULES: dict[str, tuple[Rule, ...]] = {
              "contact: press a little harder and roll again"),
         Rule("roll_ridge_clarity", ">=", 0.45, "", "the ridges of the sampled frames are not "
              "clear (dry, wet or smudged); clean the glass and roll again"),
+        Rule("roll_contact_to_scan", ">=", 0.27, "of the scanned pad area", "too little "
+             "contact for this finger's size: press a little harder and roll again"),
     ),
 }
+#: Rules that apply only when their figure can be measured (from context the caller gives).
+OPTIONAL_FIGURES = frozenset({"roll_contact_to_scan"})
 
 
 #: Usual contact area (mm^2) of a sampled frame of a normal-pressure roll, per finger kind
@@ -185,13 +189,16 @@ USUAL_CONTACT_DEFAULT_MM2 = 154.0
 
 
 def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, float]], *,
-          kind: str | None = None) -> QualityReport:
+          kind: str | None = None, scan_pad_area_mm2: float | None = None) -> QualityReport:
     """The verdict on one capture (a scan, a photo) or a roll (the figures of its frames).
 
     For a roll, the sequence figures (``roll_*``) are read from the frames that carry them
     (the sampled ones); a figure missing from every mapping fails its rule ("not measured").
     ``kind`` (thumb, index, middle, ring, little) sets the usual contact area the roll's area is
-    compared with (:data:`USUAL_CONTACT_MM2`).
+    compared with (:data:`USUAL_CONTACT_MM2`); ``scan_pad_area_mm2`` (the finger's pad area
+    from its 3D scans, when they were captured) adds ``roll_contact_to_scan``, the roll's area
+    relative to this very finger's size (a large finger pressed lightly can still touch a usual
+    area).
     """
     modality = str(getattr(modality, "value", modality))
     if modality not in RULES:
@@ -201,10 +208,15 @@ def judge(modality: str, figures: Mapping[str, float] | Sequence[Mapping[str, fl
     for f in items:
         for k, v in f.items():
             merged.setdefault(k, v)
+    if modality == "contact-frame" and scan_pad_area_mm2 and "roll_contact_area_mm2" in merged:
+        merged["roll_contact_to_scan"] = round(
+            float(merged["roll_contact_area_mm2"]) / float(scan_pad_area_mm2), 5)
     checks = []
     usual = USUAL_CONTACT_MM2.get(str(getattr(kind, "value", kind)), USUAL_CONTACT_DEFAULT_MM2)
     for rule in RULES[modality]:
         value = merged.get(rule.figure)
+        if value is None and rule.figure in OPTIONAL_FIGURES:
+            continue
         if rule.figure == "roll_contact_area_mm2":
             rule = Rule(rule.figure, rule.op, round(rule.threshold * usual, 1), "mm^2", rule.why)
         ok = value is not None and math.isfinite(float(value)) and rule.passes(float(value))

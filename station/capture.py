@@ -734,8 +734,15 @@ class CaptureController:
                 captures = tuple(recorder.recorded[before:])
                 break
         self.protocol.acknowledge(list(captures))
+        extra = {}
+        if request.modality == CaptureModality.CONTACT_FRAME:
+            pads = [c.quality.get("pad_area_mm2") for step in ("scan-left", "scan-right")
+                    for c in self.protocol.captures_in_use(request.position, step)]
+            pads = [p for p in pads if p]
+            if pads:
+                extra["scan_pad_area_mm2"] = float(sum(pads) / len(pads))
         report = self._judge(request.modality, [dict(c.quality) for c in captures],
-                             kind=FingerPosition(request.position).kind.value)
+                             kind=FingerPosition(request.position).kind.value, **extra)
         return CaptureOutcome("acknowledged", request, captures, report,
                               snapshot=self.protocol.snapshot())
 

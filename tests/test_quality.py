@@ -126,6 +126,10 @@ def test_roll_figures_and_the_verdict_relative_to_the_finger_kind():
              for f in figures]
     assert not quality.judge("contact-frame", light, kind="index").passed  # 100 < 106.6
     assert quality.judge("contact-frame", light, kind="little").passed     # 100 >= 95.5
+    # a large finger pressed lightly: a usual area for its kind, little for its own pad
+    big = quality.judge("contact-frame", figures, kind="index", scan_pad_area_mm2=900)
+    assert [c.figure for c in big.checks if not c.passed] == ["roll_contact_to_scan"]  # 0.24
+    assert quality.judge("contact-frame", figures, kind="index", scan_pad_area_mm2=400).passed
     report = quality.judge("contact-frame", [{}])
     assert not report.passed and all("not measured" in r for r in report.reasons)
     with pytest.raises(InputError):

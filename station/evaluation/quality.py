@@ -108,14 +108,19 @@ def run(args, progress) -> dict:
         seeds.append(seed)
         kinds.append(kind.value)
         figs = figures_of(simulate_finger(seed, kind, profile))
+        # a roll is judged with its finger's scans, as at the booth
+        pad = float(np.mean([s["pad_area_mm2"] for s in figs["scan-3d"]]))
+        context = {"contact-frame": {"scan_pad_area_mm2": pad}}
         for m in DEGRADATIONS:
-            normal[m] += [quality.judge(m, f, kind=kind).passed for f in figs[m]]
+            normal[m] += [quality.judge(m, f, kind=kind, **context.get(m, {})).passed
+                          for f in figs[m]]
         for m, cases in options.items():
             for name, opts, _what in cases:
                 if opts is None:
                     continue
                 bad = figures_of(simulate_finger(seed, kind, profile, **opts), (m,))
-                degraded[m][name] += [not quality.judge(m, f, kind=kind).passed
+                degraded[m][name] += [not quality.judge(m, f, kind=kind,
+                                                        **context.get(m, {})).passed
                                       for f in bad[m]]
     by_modality = {}
     for m in DEGRADATIONS:
