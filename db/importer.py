@@ -272,6 +272,39 @@ def import_session(database: Database, folder: str | os.PathLike, *,
                         timing["rows"], timing["seconds"])
 
 
+def sample_positions(session: Session) -> tuple[dict[str, int], set[str]]:
+    """Per capture id: the rank of each sampled frame (0..7) of its finger; and the ids that a
+    retake replaced."""
+    sample_index: dict[str, int] = {}
+    superseded: set[str] = set()
+    for finger in session.manifest.fingers:
+        for k, c in enumerate(session.sampled_frames(finger.position)):
+            if not c.sampled_pages:
+                sample_index[c.id] = k
+        superseded |= {c.retake_of for c in session.captures(finger.position,
+                                                              include_retaken=True)
+                       if c.retake_of}
+    return sample_index, superseded
+
+
+def capture_row(c, session_row_id: int, finger_id: int, sample_index: int | None,
+                superseded: bool) -> dict:
+    """The ``capture`` row of one session capture (without its retake link)."""
+    meta = dict(c.meta)
+    if c.sampled or c.sampled_pages:
+        meta["_session"] = {"sampled": c.sampled, "sampled_pages": list(c.sampled_pages)}
+    return {
+        "session_id": session_row_id, "finger_id": finger_id,
+        "modality": c.modality.value, "step": c.step, "source_id": c.id,
+        "frame_index": c.frame_index, "sample_index": sample_index,
+        "superseded": superseded, "blob_sha256": c.sha256, "source_path": c.path,
+        "size": c.size, "media_type": media_type(c.path), "device_kind": c.device.kind,
+        "device_model": c.device.model, "device_serial": c.device.serial,
+        "device_firmware": c.device.firmware, "device_url": c.device.url,
+        "quality": dict(c.quality), "meta": meta, "captured_at": c.timestamp,
+        "stored_at": utc_now()}
+
+
 def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _Plan) -> int:
     """Insert the session's blob, finger, file and capture rows; returns how many rows."""
     m = plan.manifest
@@ -302,30 +335,9 @@ def _insert_session_rows(s, database: Database, row: EnrollmentSession, plan: _P
               for rel, sha in sorted(plan.truth.items())]
     s.execute(insert(SessionFile), files)
     # Captures, then their retake links.
-    sample_index: dict[str, int] = {}
-    superseded: set[str] = set()
-    for finger in m.fingers:
-        for k, c in enumerate(plan.session.sampled_frames(finger.position)):
-            if not c.sampled_pages:
-                sample_index[c.id] = k
-        superseded |= {c.retake_of for c in plan.session.captures(finger.position,
-                                                                    include_retaken=True)
-                       if c.retake_of}
-    rows = []
-    for c in plan.captures:
-        meta = dict(c.meta)
-        if c.sampled or c.sampled_pages:
-            meta["_session"] = {"sampled": c.sampled, "sampled_pages": list(c.sampled_pages)}
-        rows.append({
-            "session_id": row.id, "finger_id": finger_ids[int(c.position)],
-            "modality": c.modality.value, "step": c.step, "source_id": c.id,
-            "frame_index": c.frame_index, "sample_index": sample_index.get(c.id),
-            "superseded": c.id in superseded, "blob_sha256": c.sha256, "source_path": c.path,
-            "size": c.size, "media_type": media_type(c.path), "device_kind": c.device.kind,
-            "device_model": c.device.model, "device_serial": c.device.serial,
-            "device_firmware": c.device.firmware, "device_url": c.device.url,
-            "quality": dict(c.quality), "meta": meta, "captured_at": c.timestamp,
-            "stored_at": utc_now()})
+    sample_index, superseded = sample_positions(plan.session)
+    rows = [capture_row(c, row.id, finger_ids[int(c.position)], sample_index.get(c.id),
+                        c.id in superseded) for c in plan.captures]
     ids: dict[str, int] = {}
     if rows:
         result = s.execute(insert(CaptureRecord).returning(
@@ -458,78 +470,3 @@ def folder_kind(folder: str | os.PathLike) -> str:
             "again and import the new folder")
     raise ImportRefusedError(f"{folder} is neither a recorded session (no {MANIFEST_NAME}) nor an "
                              "fpstation export (no export.json); nothing was imported")
-
-
-# --------------------------------------------------------------------------------------------
-# Stage 2 for stored scans: the generic unwrapped image of each scan (for the export's templates)
-# --------------------------------------------------------------------------------------------
-
-UNWRAP_STAGE = "unwrap-generic"
-UNWRAPPED_SUBTYPE = "unwrapped-3d"
-
-
-def unwrap_scans(database: Database, *, session_uid: str | None = None, radius_mm: float = 0.15,
-                 ppi: float = 500.0, progress: Callable[[str], None] | None = None) -> dict:
-    """Store the generic unwrapped image of every scan that has none yet (one run per scan).
-
-    Each scan gets a ``pipeline_run`` (stage ``unwrap-generic``, the installed code version, the
-    parameters, duration, status) and, when it succeeds, an ``image`` artifact (PNG at ``ppi``,
-    subtype ``unwrapped-3d``) and its ``other`` sidecar artifact (npz: ``mask``, ``position_map`` in
-    the scan's frame, mm). A scan the pipeline cannot unwrap gives a ``failed`` run with the error.
-    Returns counts ``{"unwrapped": n, "failed": m}``.
-    """
-    import numpy as np
-
-    from core.io.image_io import encode_image
-    from core.io.pointcloud_io import parse_point_cloud
-    from core.npzfile import npz_bytes
-    from core.version import __version__
-    from core.views import generic_view
-    from core.errors import FpstationError
-
-    say = progress or (lambda _msg: None)
-    with database.read_session() as s:
-        done = select(Artifact.source_capture_id).where(Artifact.kind == "image",
-                                                        Artifact.subtype == UNWRAPPED_SUBTYPE,
-                                                        Artifact.source_capture_id.is_not(None))
-        stmt = (select(CaptureRecord.id, CaptureRecord.finger_id, CaptureRecord.step,
-                       CaptureRecord.blob_sha256, EnrollmentSession.uid)
-                .join(EnrollmentSession, EnrollmentSession.id == CaptureRecord.session_id)
-                .where(CaptureRecord.modality == "scan-3d", CaptureRecord.superseded.is_(False),
-                       EnrollmentSession.status == "complete", CaptureRecord.id.not_in(done))
-                .order_by(CaptureRecord.id))
-        if session_uid is not None:
-            stmt = stmt.where(EnrollmentSession.uid == session_uid)
-        todo = s.execute(stmt).all()
-    counts = {"unwrapped": 0, "failed": 0}
-    parameters = {"radius_mm": radius_mm, "ppi": ppi, "frame": "cloud"}
-    for capture_id, finger_id, step, sha, uid in todo:
-        run = start_run(database, UNWRAP_STAGE, __version__, session_uid=uid, finger_id=finger_id,
-                        parameters=parameters)
-        start = time.perf_counter()
-        try:
-            cloud = parse_point_cloud(database.blobs.read_bytes(sha), "ply", name=f"scan {sha}")
-            rendering = generic_view(cloud, radius_mm=radius_mm, ppi=ppi)
-            image = rendering.unwrapped.image
-            png = encode_image(image.pixels, "png", ppi=image.ppi)
-            sidecar = npz_bytes({
-                "mask": image.foreground,
-                "position_map": rendering.positions_in_cloud_frame(image.position_map)
-                .astype(np.float32),
-                "ppi": np.array([image.ppi], np.float64)})
-        except FpstationError as exc:
-            finish_run(database, run, status="failed", error_message=str(exc),
-                       duration_s=time.perf_counter() - start)
-            counts["failed"] += 1
-            say(f"{uid} {step}: cannot unwrap: {exc}")
-            continue
-        art = store_artifact(database, finger_id, "image", f"unwrapped-{step}", png,
-                             media="image/png", subtype=UNWRAPPED_SUBTYPE, ppi=image.ppi,
-                             pipeline_run_id=run, source_capture_id=capture_id)
-        store_artifact(database, finger_id, "other", f"unwrapped-{step}-maps", sidecar,
-                       media="application/x-npz", subtype="unwrap-sidecar", pipeline_run_id=run,
-                       source_capture_id=capture_id, source_artifact_id=art)
-        finish_run(database, run, duration_s=time.perf_counter() - start)
-        counts["unwrapped"] += 1
-        say(f"{uid} {step}: unwrapped {image.shape[1]} x {image.shape[0]} px")
-    return counts

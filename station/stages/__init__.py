@@ -1,4 +1,6 @@
-"""Pipeline stages for the station's runner: per stage a pure ``compute(...)`` and a ``store(...)``.
+"""Pipeline stages the runner (``station.pipeline``) runs: one module per stage, each with
+``compute`` (worker process, pure core calls) and ``store`` (main process, through ``db``).
 
-Each module wraps one core stage (``core/``) and records its result through ``db.importer``.
+Interface: docs/station.md ("Pipeline stages"). A stage listed in ``STAGE_ORDER`` whose module
+is missing here is shown as "not available".
 """
