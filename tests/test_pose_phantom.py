@@ -157,8 +157,8 @@ def test_stage_stores_angles_confidences_and_the_cloud(database, fused, tmp_path
     with database.read_session() as s:
         finger_id = s.scalar(select(Finger.id))
     truth = Pose.from_euler_deg(-12, 8, 25, translation=(1, 2, -100))
-    result = stage.compute(truth.apply(fused))
-    ids = stage.store(database, finger_id, result)
+    result = stage.compute_pose(truth.apply(fused))
+    ids = stage.store_pose(database, finger_id, result)
     with database.read_session() as s:
         row = s.get(Result, ids["result_id"])
         art = s.get(Artifact, ids["artifact_id"])

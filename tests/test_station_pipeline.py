@@ -51,10 +51,10 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
         again = runner.submit(session, 2)          # nothing changed: nothing is run again
         assert runner.wait(again, 120)
         second = runner.job_state(again)
-    assert state.state("unwrap") == StageState.DONE and state.state("extract") == StageState.DONE
+    assert {state.state("unwrap"), state.state("pose"), state.state("extract")} == {StageState.DONE}
     unavailable = [s.key for s in stage_infos() if not s.available]
     assert all(state.state(k) == StageState.UNAVAILABLE for k in unavailable)
-    assert {second.state("unwrap"), second.state("extract")} == {StageState.STORED}
+    assert {second.state("unwrap"), second.state("pose"), second.state("extract")} == {StageState.STORED}
     # events: each stage went running -> storing -> done, with progress in between
     unwrap = [e.state for e in events if e.stage == "unwrap" and e.session_id]
     assert unwrap[:1] == [StageState.RUNNING] and unwrap.count(StageState.DONE) == 1
@@ -62,9 +62,9 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
                for e in events if e.stage == "extract")
     with database.read_session() as s:
         runs = s.execute(select(PipelineRun.stage, PipelineRun.status)).all()
-        assert sorted(runs) == [("extract", "ok"), ("unwrap-generic", "ok")]
+        assert sorted(runs) == [("extract", "ok"), ("pose", "ok"), ("unwrap-generic", "ok")]
         kinds = dict(s.execute(select(Artifact.kind, func.count()).group_by(Artifact.kind)).all())
-        assert kinds == {"image": 2, "other": 2, "template": 10}
+        assert kinds == {"cloud": 1, "image": 2, "other": 2, "template": 10}
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(

@@ -1,6 +1,8 @@
-"""Pose normalisation as a pipeline stage: ``compute`` (pure) and ``store`` (through db.importer).
+"""Stage "pose": the canonical finger pose of the fused cloud, or of one scan when there is no
+fusion (core.posenorm), stored as a ``result`` row with per-angle confidences and a ``cloud``.
 
-Stores the angles and per-angle confidences as a ``result`` row and the normalised cloud as a ``cloud`` artifact.
+Runner interface (station.pipeline): ``compute(inputs, upstream, progress)`` and ``store(ctx,
+result)``; the same work without the runner: :func:`compute_pose` and :func:`store_pose`.
 """
 from __future__ import annotations
 
@@ -10,27 +12,42 @@ import numpy as np
 
 from core.pointcloud import PointCloud
 from core.posenorm import PoseNormalisation, normalise_pose
+from core.posenorm.normalise import N_SLICES, STABLE_BAND
 
-__all__ = ["STAGE", "NORMALISED_SUBTYPE", "PoseStageResult", "compute", "store", "store_declined"]
+__all__ = ["NAME", "STAGE", "TITLE", "REQUIRES", "USES", "PARAMETERS", "NORMALISED_SUBTYPE",
+           "PoseStageResult", "compute", "store", "compute_pose", "store_pose", "store_declined"]
 
 #: ``result.stage`` and ``pipeline_run.stage`` of this stage.
-STAGE = "pose"
-#: Subtype of the normalised cloud artifact (kind ``cloud``).
-NORMALISED_SUBTYPE = "pose-normalised"
+NAME = STAGE = "pose"
+TITLE = "normalise the pose"
+REQUIRES: tuple[str, ...] = ()
+#: The fused cloud when the fusion stage gave one; otherwise one side scan.
+USES = ("fusion",)
+PARAMETERS = {"method": "ams", "n_slices": N_SLICES, "band": list(STABLE_BAND), "roll_from": "auto",
+              "input": "fused cloud, else scan-left, else scan-right"}
+#: Name and subtype of the normalised cloud artifact (kind ``cloud``).
+NORMALISED_NAME = NORMALISED_SUBTYPE = "pose-normalised"
+#: Artifact name of the fusion stage's cloud (station/stages/fusion.py, issue 12).
+FUSED_ARTIFACT = "fused-cloud"
 
 
 @dataclass(frozen=True, eq=False)
 class PoseStageResult:
-    """What :func:`compute` gives :func:`store`: the normalisation and the cloud it came from.
+    """What :func:`compute_pose` gives :func:`store_pose`: the normalisation and its cloud.
 
     Attributes
     ----------
     normalisation : PoseNormalisation (core.posenorm).
     cloud : the input PointCloud (its own frame; the pose maps the finger frame into it).
+    source : what the cloud is: ``"fusion"`` (the fused cloud, in the left scan's frame),
+        ``"scan-left"`` or ``"scan-right"`` (one side scan), or ``"cloud"`` (given directly).
+    capture : session capture id of the scan whose frame the cloud is in (None when unknown).
     """
 
     normalisation: PoseNormalisation
     cloud: PointCloud
+    source: str = "cloud"
+    capture: str | None = None
 
     @property
     def normalised_cloud(self) -> PointCloud:
@@ -38,28 +55,36 @@ class PoseStageResult:
         return self.cloud.transformed(self.normalisation.pose.inverse())
 
 
-def compute(cloud: PointCloud | np.ndarray, *, method: str = "ams") -> PoseStageResult:
+def compute_pose(cloud: PointCloud | np.ndarray, *, method: str = "ams", source: str = "cloud",
+                 capture: str | None = None) -> PoseStageResult:
     """Normalise the pose of a fused cloud (or one scan); raises core errors on bad input.
 
     Parameters
     ----------
     cloud : PointCloud or (N, 3) points, mm.
     method : ellipse fit, ``"ams"`` or ``"direct"``.
+    source, capture : recorded with the result (see :class:`PoseStageResult`).
+
+    Raises
+    ------
+    core.errors.InputError, core.errors.PipelineError
+        A cloud that is not a finger (docs/pipeline/pose.md, "Bad input").
     """
     pc = cloud if isinstance(cloud, PointCloud) else PointCloud(np.asarray(cloud, dtype=np.float64))
-    return PoseStageResult(normalise_pose(pc, method=method), pc)
+    return PoseStageResult(normalise_pose(pc, method=method), pc, source, capture)
 
 
-def store(database, finger_id: int, result: PoseStageResult, *, session_id: int | None = None,
-          pipeline_run_id: int | None = None, source_artifact_id: int | None = None,
-          source_capture_id: int | None = None) -> dict:
+def store_pose(database, finger_id: int, result: PoseStageResult, *, session_id: int | None = None,
+               pipeline_run_id: int | None = None, source_artifact_id: int | None = None,
+               source_capture_id: int | None = None) -> dict:
     """Record the pose (result row) and the normalised cloud (``cloud`` artifact, binary PLY).
 
     The result row has ``roll_deg``, ``pitch_deg``, ``yaw_deg`` (the finger's pose in the input
     cloud's frame, docs/pose.md), ``roll_confidence``, ``pitch_confidence``, ``yaw_confidence``,
     ``pose_confidence`` (the smallest of the three), ``inliers`` (slices kept by the axis fit),
-    ``method`` (``ellipse-ams/breadth`` etc.) and in ``figures`` the pose matrix, the estimated
-    standard deviations, the anisotropy, the warnings and the artifact id of the cloud.
+    ``method`` (``ellipse-ams/breadth`` etc.), ``capture_id`` (the scan whose frame the cloud is
+    in) and in ``figures`` the pose matrix, the estimated standard deviations, the anisotropy,
+    the warnings, the input (``source``) and the artifact id of the cloud.
 
     Returns
     -------
@@ -69,20 +94,21 @@ def store(database, finger_id: int, result: PoseStageResult, *, session_id: int 
     from db.importer import record_result, store_artifact
 
     norm = result.normalisation
-    artifact = store_artifact(database, finger_id, "cloud", "pose-normalised",
+    artifact = store_artifact(database, finger_id, "cloud", NORMALISED_NAME,
                               ply_bytes(result.normalised_cloud), media="application/x-ply",
                               subtype=NORMALISED_SUBTYPE, pipeline_run_id=pipeline_run_id,
                               source_artifact_id=source_artifact_id, source_capture_id=source_capture_id,
-                              meta={"frame": "finger (docs/pose.md)", "pose": norm.pose.to_dict()})
+                              meta={"frame": "finger (docs/pose.md)", "pose": norm.pose.to_dict(),
+                                    "source": result.source})
     roll, pitch, yaw = norm.angles_deg
     fits = norm.sections
-    figures = {"pose": norm.pose.to_dict(), "roll_std_deg": norm.roll_std_deg,
-               "pitch_std_deg": norm.pitch_std_deg, "yaw_std_deg": norm.yaw_std_deg,
-               "tip_confidence": norm.tip_confidence, "pad_confidence": norm.pad_confidence,
-               "anisotropy": norm.anisotropy, "elongation": norm.elongation,
-               "points_used": norm.points_used, "slices": len(fits),
-               "band_slices": int(np.count_nonzero(fits.in_band)), "warnings": list(norm.warnings),
-               "cloud_artifact_id": artifact}
+    figures = {"source": result.source, "pose": norm.pose.to_dict(),
+               "roll_std_deg": norm.roll_std_deg, "pitch_std_deg": norm.pitch_std_deg,
+               "yaw_std_deg": norm.yaw_std_deg, "tip_confidence": norm.tip_confidence,
+               "pad_confidence": norm.pad_confidence, "anisotropy": norm.anisotropy,
+               "elongation": norm.elongation, "points_used": norm.points_used,
+               "slices": len(fits), "band_slices": int(np.count_nonzero(fits.in_band)),
+               "warnings": list(norm.warnings), "cloud_artifact_id": artifact}
     result_id = record_result(
         database, finger_id, STAGE, session_id=session_id, pipeline_run_id=pipeline_run_id,
         capture_id=source_capture_id, method=f"ellipse-{norm.method}/{norm.roll_method}",
@@ -101,3 +127,58 @@ def store_declined(database, finger_id: int, error: Exception, *, session_id: in
     return record_result(database, finger_id, STAGE, session_id=session_id,
                          pipeline_run_id=pipeline_run_id, capture_id=source_capture_id,
                          reason=f"not normalised: {error}")
+
+
+# ---- the pipeline runner's interface (station.pipeline) ----------------------------------------
+
+def _fused_cloud(fusion) -> PointCloud | None:
+    """The fused cloud of the fusion stage's result (its ``ply`` bytes or a ``fused`` cloud)."""
+    if fusion is None:
+        return None
+    cloud = getattr(fusion, "fused", None)
+    if isinstance(cloud, PointCloud):
+        return cloud
+    ply = getattr(fusion, "ply", None)
+    if cloud and ply:
+        from core.io.pointcloud_io import parse_point_cloud
+        return parse_point_cloud(ply, "ply", name="the fused cloud")
+    return None
+
+
+def compute(inputs, upstream: dict, progress) -> PoseStageResult:
+    """Runner entry (worker process): the fused cloud when the fusion stage gave one, else the
+    left scan (else the right one); declined with the reason when there is none or the cloud
+    is not a finger (too short, not elongated, too few sections: docs/pipeline/pose.md)."""
+    from core.errors import InputError, PipelineError
+    from station.pipeline import StageDeclined
+
+    fusion = upstream.get("fusion")
+    progress(0.0, "loading the cloud")
+    cloud = _fused_cloud(fusion)
+    if cloud is not None:
+        source = "fusion"
+        ids = getattr(fusion, "capture_ids", (None, None))
+        left = inputs.scans.get("scan-left")
+        capture = ids[0] if ids and ids[0] else (left.id if left else None)
+    else:
+        steps = [s for s in ("scan-left", "scan-right") if s in inputs.scans]
+        if not steps:
+            raise StageDeclined("not normalised: no fused cloud and both scans were skipped")
+        source = steps[0]
+        capture = inputs.scans[source].id
+        cloud = inputs.load_scan(source)
+    progress(0.2, f"normalising the pose ({source}, {len(cloud)} points)")
+    try:
+        return compute_pose(cloud, method=PARAMETERS["method"], source=source, capture=capture)
+    except (InputError, PipelineError) as exc:
+        raise StageDeclined(f"not normalised: {exc}") from None
+
+
+def store(ctx, result: PoseStageResult) -> None:
+    """Runner entry (main process): the result row and the normalised cloud, linked to the scan
+    whose frame the pose is in and, for a fused cloud, to the fusion stage's cloud artifact."""
+    capture = ctx.capture_id(result.capture) if result.capture else None
+    source_artifact = ctx.artifact_id(FUSED_ARTIFACT) if result.source == "fusion" else None
+    store_pose(ctx.database, ctx.finger_id, result, session_id=ctx.session_id,
+               pipeline_run_id=ctx.run_id, source_artifact_id=source_artifact,
+               source_capture_id=capture)
