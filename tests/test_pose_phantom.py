@@ -87,9 +87,36 @@ def test_eval_pose_figures(tmp_path):
     json.dumps(out)
 
 
-def test_eval_pose_fused_is_not_available_yet():
+def test_eval_pose_fused_says_when_fusion_is_not_available(monkeypatch):
+    monkeypatch.setattr(evaluation, "fusion_function", lambda: None)
     out = evaluation.run(_args(input="fused"), lambda msg: None)
     assert out["available"] is False and "not available" in out["reason"]
+
+
+def test_eval_pose_fused_measures_the_fusion_cloud_in_the_left_scan_frame(monkeypatch):
+    """The fused cloud comes in the left scan's frame; the evaluation must put it back into the
+    finger frame by the left scan's true pose (a stand-in fusion: both scans by their true poses
+    into the left frame, and one that declines)."""
+    from types import SimpleNamespace
+
+    from core.pointcloud import PointCloud
+
+    calls = []
+
+    def fake_fuse(left, right):
+        calls.append(1)
+        if len(calls) == 2:
+            return SimpleNamespace(fused=None, reason="not fused: too few inliers")
+        scans = evaluation.phantom_scans(7 + len(calls) - 1, "index", spacing_mm=0.25)
+        lp, rp = scans["scan-left"].pose, scans["scan-right"].pose
+        assert np.allclose(left.points, scans["scan-left"].cloud.points)    # scanner frames
+        pts = np.vstack([left.points, lp.apply(rp.inverse().apply(right.points))])
+        return SimpleNamespace(fused=PointCloud(pts), reason=None)
+
+    monkeypatch.setattr(evaluation, "fusion_function", lambda: fake_fuse)
+    out = evaluation.run(_args(input="fused", kind="index"), lambda msg: None)
+    assert out["fingers"] == 1 and out["failures"] == ["8:index:fused: not fused: too few inliers"]
+    assert out["roll_err_deg_median"] < 1.0 and out["axis_err_deg_median"] < 0.5
 
 
 # ------------------------------------------------------------------------- fpstation pose

@@ -68,12 +68,12 @@ class FingerFigures:
 
 # ------------------------------------------------------------------------------ phantom clouds
 
-def phantom_clouds(seed: int, kind, *, shape_model: str = "ellipse", near_circular: bool = False,
-                   spacing_mm: float | None = None) -> dict[str, np.ndarray]:
-    """The two side scans of a phantom, each in the true finger frame: ``{name: (N, 3) mm}``.
+def phantom_scans(seed: int, kind, *, shape_model: str = "ellipse", near_circular: bool = False,
+                  spacing_mm: float | None = None) -> dict:
+    """The two side scans of a phantom as ``{name: SimulatedScan}`` (scanner frame, true pose).
 
     The scans are those of ``simulate_finger(seed, kind, shape_model=..., near_circular=...)`` at
-    the spacing (the same per-part random streams); each is mapped back by its true pose.
+    the spacing (the same per-part random streams).
     """
     from core.phantom import simulate as sim
     from core.phantom.scan import SCAN_SIDES, simulate_scan
@@ -81,11 +81,39 @@ def phantom_clouds(seed: int, kind, *, shape_model: str = "ellipse", near_circul
     spacing = sim.FULL.scan_spacing_mm if spacing_mm is None else float(spacing_mm)
     surface, rngs = sim.phantom_surface(int(seed), FingerKind(kind), shape_model=shape_model,
                                         near_circular=near_circular)
-    out = {}
-    for name in SCAN_SIDES:
-        scan = simulate_scan(surface, rngs[name], name=name, spacing_mm=spacing)
-        out[name] = scan.pose.inverse().apply(scan.cloud.points)
-    return out
+    return {name: simulate_scan(surface, rngs[name], name=name, spacing_mm=spacing)
+            for name in SCAN_SIDES}
+
+
+def phantom_clouds(seed: int, kind, **options) -> dict[str, np.ndarray]:
+    """The two side scans of a phantom, each mapped into the true finger frame by its true pose:
+    ``{name: (N, 3) mm}`` (options as :func:`phantom_scans`)."""
+    return {name: scan.pose.inverse().apply(scan.cloud.points)
+            for name, scan in phantom_scans(seed, kind, **options).items()}
+
+
+def fusion_function():
+    """``core.fusion.fuse`` when the fusion stage (issue 12) is in this checkout, else None."""
+    try:
+        from core.fusion import fuse
+    except ImportError:
+        return None
+    return fuse
+
+
+def fused_cloud(scans: dict, fuse) -> np.ndarray:
+    """The fusion stage's cloud of the two scans, in the true finger frame (mm).
+
+    The fused cloud is in the left scan's frame; the left scan's true pose maps it into the
+    finger frame, so the truth stays the phantom's. Raises PipelineError when not fused.
+    """
+    from core.errors import PipelineError
+
+    left, right = scans["scan-left"], scans["scan-right"]
+    result = fuse(left.cloud, right.cloud)
+    if result.fused is None:
+        raise PipelineError(result.reason or "not fused")
+    return left.pose.inverse().apply(result.fused.points)
 
 
 def random_pose(rng: np.random.Generator, max_deg: float) -> Pose:
@@ -175,7 +203,8 @@ def run(args, progress) -> dict:
     base = {"input": args.input, "shape": args.shape, "near_circular": bool(args.near_circular),
             "method": args.method, "roll_from": getattr(args, "roll_from", "auto"),
             "max_rotation_deg": args.max_rotation}
-    if args.input == "fused":
+    fuse = fusion_function() if args.input == "fused" else None
+    if args.input == "fused" and fuse is None:
         return {**base, "fingers": 0, "available": False,
                 "reason": "not available: the fusion stage (issue 12) is not in this checkout yet; "
                           "use --input truth-fused"}
@@ -185,15 +214,19 @@ def run(args, progress) -> dict:
         seed = args.seed + k
         kind = FingerKind(args.kind) if args.kind else POSE_KINDS[k % len(POSE_KINDS)]
         progress(f"phantom {k + 1}/{args.n}: seed {seed}, {kind.value}")
-        clouds = phantom_clouds(seed, kind, shape_model=args.shape, near_circular=args.near_circular,
-                                spacing_mm=args.spacing)
-        if args.input == "single":
-            name = ("scan-left", "scan-right")[k % 2]
-            cloud, label = clouds[name], f"{seed}:{kind.value}:{name}"
-        else:
-            cloud, label = np.vstack(list(clouds.values())), f"{seed}:{kind.value}:truth-fused"
+        scans = phantom_scans(seed, kind, shape_model=args.shape, near_circular=args.near_circular,
+                              spacing_mm=args.spacing)
+        clouds = {name: scan.pose.inverse().apply(scan.cloud.points) for name, scan in scans.items()}
         rng = np.random.default_rng([int(seed), 13])
+        name = ("scan-left", "scan-right")[k % 2] if args.input == "single" else args.input
+        label = f"{seed}:{kind.value}:{name}"
         try:
+            if args.input == "single":
+                cloud = clouds[name]
+            elif args.input == "fused":
+                cloud = fused_cloud(scans, fuse)
+            else:
+                cloud = np.vstack(list(clouds.values()))
             fig = measure_cloud(label, kind.value, cloud, rng, method=args.method, max_deg=args.max_rotation,
                                 roll_from=base["roll_from"])
         except FpstationError as exc:
