@@ -69,6 +69,9 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert min(figures["minutiae"].values()) > 10
     assert figures["contact_genuine_median"] > 0.2              # impostors score about 0.05
     assert min(figures["image_vs_contact"].values()) > 0.08
+    (pose,) = finger["stages"]["pose"]          # the fused cloud once fusion exists, else a scan
+    assert pose["figures"]["source"] in ("fusion", "scan-left")
+    assert 0 < pose["pose_confidence"] <= min(pose["roll_confidence"], pose["yaw_confidence"]) <= 1
     assert set(summary["not_available"]) == {"fusion", "pose", "contact-registration",
                                              "contactless-registration"} - \
         set(summary["stages"])
