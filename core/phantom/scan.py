@@ -1,6 +1,7 @@
 """Simulated structured-light partial scans of a phantom finger (left and right side views).
 
-Visible points on a regular grid of the scanner's image plane, noise along the view ray, holes, grazing dropout.
+Visible points on a regular grid of the scanner's image plane, noise along the view ray, holes, grazing dropout;
+optional harder conditions (:class:`ScanConditions`): larger roll, large holes, more noise, a small non-rigid change.
 """
 from __future__ import annotations
 
@@ -14,10 +15,65 @@ from core.pose import Pose
 from core.phantom.surface import FingerSurface
 
 __all__ = ["ScanTruth", "SimulatedScan", "scan_pose", "simulate_scan", "splat_samples", "SplatResult",
-           "SCAN_SIDES"]
+           "SCAN_SIDES", "ScanConditions", "DEFAULT_SCAN_CONDITIONS", "HARD_SCAN_CONDITIONS",
+           "smooth_displacement"]
 
 #: Scan names and the sign of their roll (left: +roll, the finger's -x side faces the scanner).
 SCAN_SIDES = {"scan-left": +1, "scan-right": -1}
+
+
+@dataclass(frozen=True)
+class ScanConditions:
+    """Acquisition conditions of one simulated scan (ranges are drawn per scan from its generator).
+
+    The defaults are the normal conditions; they reproduce the scans of earlier versions byte for
+    byte (the extra draws of a non-rigid change happen only when it is switched on).
+
+    Attributes
+    ----------
+    roll_deg : (low, high) magnitude of the roll toward the scan's side, degrees (35-45). Larger
+        rolls turn the two side views apart and shrink their overlap.
+    noise_mm : (low, high) standard deviation of the noise along the view ray, mm (0.002-0.005).
+    holes : (low, high) number of elliptical holes, inclusive (2-5).
+    hole_radius_mm : (low, high) major semi-axis of a hole, mm (0.3-1.2).
+    deformation_mm : peak magnitude of a smooth non-rigid displacement of the finger in this scan,
+        mm (0: the scan is an exact rigid copy of the true surface). See :func:`smooth_displacement`.
+    deformation_wavelength_mm : wavelength of that displacement field, mm.
+    """
+
+    roll_deg: tuple[float, float] = (35.0, 45.0)
+    noise_mm: tuple[float, float] = (0.002, 0.005)
+    holes: tuple[int, int] = (2, 5)
+    hole_radius_mm: tuple[float, float] = (0.3, 1.2)
+    deformation_mm: float = 0.0
+    deformation_wavelength_mm: float = 16.0
+
+    def __post_init__(self) -> None:
+        for name in ("roll_deg", "noise_mm", "holes", "hole_radius_mm"):
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo <= hi):
+                raise InputError(f"ScanConditions.{name} must be a (low, high) range with 0 <= low <= high, "
+                                 f"got {getattr(self, name)!r}")
+        if not 0 <= self.roll_deg[1] < 90:
+            raise InputError(f"ScanConditions.roll_deg must stay below 90 degrees, got {self.roll_deg!r}")
+        if not (np.isfinite(self.deformation_mm) and 0 <= self.deformation_mm <= 1.0):
+            raise InputError(f"ScanConditions.deformation_mm must be in [0, 1] mm, got {self.deformation_mm!r}")
+        if not (np.isfinite(self.deformation_wavelength_mm) and self.deformation_wavelength_mm > 0):
+            raise InputError("ScanConditions.deformation_wavelength_mm must be a positive length, "
+                             f"got {self.deformation_wavelength_mm!r}")
+
+
+#: The normal conditions (the generator's default output).
+DEFAULT_SCAN_CONDITIONS = ScanConditions()
+
+#: The hard conditions of ``fpstation eval fusion --hard`` (with ``weak_relief``, see docs/phantom.md):
+#: both views rolled 54-60 degrees (20-30 % overlap), 3-6 holes of 1.2-2.5 mm; the right scan
+#: 5x noisier (0.015-0.025 mm) and moved by a smooth non-rigid displacement of 0.03 mm peak.
+HARD_SCAN_CONDITIONS = {
+    "scan-left": ScanConditions(roll_deg=(54.0, 60.0), holes=(3, 6), hole_radius_mm=(1.2, 2.5)),
+    "scan-right": ScanConditions(roll_deg=(54.0, 60.0), noise_mm=(0.015, 0.025), holes=(3, 6),
+                                 hole_radius_mm=(1.2, 2.5), deformation_mm=0.03),
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,13 +212,16 @@ class ScanTruth:
     u, w : (N,) skin coordinates of each point, mm.
     relief_mm : (N,) true ridge relief at the point, mm.
     points_finger : (N, 3) noise-free positions in the finger frame, mm
-        (``pose.apply(points_finger)`` equals the cloud up to the noise along z).
+        (``pose.apply(points_finger + displacement_mm)`` equals the cloud up to the noise along z).
+    displacement_mm : (N, 3) non-rigid displacement of each point in the finger frame, mm, or None
+        when the scan is a rigid copy of the true surface (the default conditions).
     """
 
     u: np.ndarray
     w: np.ndarray
     relief_mm: np.ndarray
     points_finger: np.ndarray
+    displacement_mm: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,16 +246,16 @@ class SimulatedScan:
     noise_mm: float
 
 
-def scan_pose(side: int, rng: np.random.Generator) -> Pose:
+def scan_pose(side: int, rng: np.random.Generator, *, roll_deg: tuple[float, float] = (35.0, 45.0)) -> Pose:
     """Random finger -> scanner pose of a side view.
 
-    ``side = +1`` (left view): roll +35..45 deg, so the finger's -x side faces the scanner;
-    ``side = -1`` (right view): roll -35..45 deg. Plus pitch and yaw within +-6 deg and a
+    ``side = +1`` (left view): roll +35..45 deg (``roll_deg``), so the finger's -x side faces the
+    scanner; ``side = -1`` (right view): roll -35..45 deg. Plus pitch and yaw within +-6 deg and a
     translation of a few mm about a 100 mm working distance (finger at z ~ -100 mm).
     """
     if side not in (1, -1):
         raise InputError(f"side must be +1 (left) or -1 (right), got {side!r}")
-    roll = side * rng.uniform(35.0, 45.0)
+    roll = side * rng.uniform(float(roll_deg[0]), float(roll_deg[1]))
     pitch = rng.uniform(-6.0, 6.0)
     yaw = rng.uniform(-6.0, 6.0)
     t = (rng.uniform(-4.0, 4.0), rng.uniform(-4.0, 4.0), -rng.uniform(95.0, 105.0))
@@ -217,7 +276,8 @@ def _orthographic_jacobian(rot: np.ndarray, t_u: np.ndarray, t_w: np.ndarray, pi
 
 def simulate_scan(surface: FingerSurface, rng: np.random.Generator, *, name: str = "scan-left",
                   spacing_mm: float = 0.04, noise_mm: float | None = None, pose: Pose | None = None,
-                  holes: bool = True, grazing_deg: tuple[float, float] = (70.0, 84.0)) -> SimulatedScan:
+                  holes: bool = True, grazing_deg: tuple[float, float] = (70.0, 84.0),
+                  conditions: ScanConditions = DEFAULT_SCAN_CONDITIONS) -> SimulatedScan:
     """Simulate one structured-light partial scan of the surface.
 
     The scanner is orthographic, looking along -z of its frame, with a regular grid of pitch
@@ -227,7 +287,8 @@ def simulate_scan(surface: FingerSurface, rng: np.random.Generator, *, name: str
     surface point projects onto the pixel centre. Points whose base normal is between
     ``grazing_deg[0]`` and ``grazing_deg[1]`` from the view axis are dropped with a probability
     rising linearly to 1 (and all beyond); 2-5 elliptical holes of 0.3-1.2 mm are cut; Gaussian
-    noise is added along z.
+    noise is added along z. ``conditions`` changes these ranges and can move the finger by a
+    smooth non-rigid displacement (:func:`smooth_displacement`) before the noise.
 
     Parameters
     ----------
@@ -235,10 +296,12 @@ def simulate_scan(surface: FingerSurface, rng: np.random.Generator, *, name: str
     rng : numpy Generator (deterministic given its state).
     name : ``"scan-left"`` (roll > 0) or ``"scan-right"`` (roll < 0).
     spacing_mm : grid pitch, mm.
-    noise_mm : noise standard deviation along z, mm; default random in [0.002, 0.005].
-    pose : finger -> scanner pose; default :func:`scan_pose`.
-    holes : cut random holes.
+    noise_mm : noise standard deviation along z, mm; default random in ``conditions.noise_mm``
+        ([0.002, 0.005]).
+    pose : finger -> scanner pose; default :func:`scan_pose` with ``conditions.roll_deg``.
+    holes : cut random holes (``conditions.holes`` of ``conditions.hole_radius_mm``).
     grazing_deg : (start, end) of the grazing dropout, degrees from the view axis.
+    conditions : ScanConditions (default: the normal ones, :data:`DEFAULT_SCAN_CONDITIONS`).
 
     Returns
     -------
@@ -248,9 +311,11 @@ def simulate_scan(surface: FingerSurface, rng: np.random.Generator, *, name: str
         raise InputError(f"scan name must be one of {sorted(SCAN_SIDES)}, got {name!r}")
     if not (np.isfinite(spacing_mm) and 0.005 <= spacing_mm <= 1.0):
         raise InputError(f"spacing_mm must be in [0.005, 1] mm, got {spacing_mm!r}")
+    if not isinstance(conditions, ScanConditions):
+        raise InputError(f"conditions must be a ScanConditions, got {type(conditions).__name__}")
     side = SCAN_SIDES[name]
-    pose = scan_pose(side, rng) if pose is None else pose
-    noise = float(rng.uniform(0.002, 0.005)) if noise_mm is None else float(noise_mm)
+    pose = scan_pose(side, rng, roll_deg=conditions.roll_deg) if pose is None else pose
+    noise = float(rng.uniform(*conditions.noise_mm)) if noise_mm is None else float(noise_mm)
     rot = pose.rotation
     roll = pose.euler[0]
 
@@ -295,10 +360,10 @@ def simulate_scan(surface: FingerSurface, rng: np.random.Generator, *, name: str
     keep = (resid < 0.5) & surface.on_surface(u, w) & (rng.random(len(u)) < keep_p)
     if holes:
         cand = np.flatnonzero(keep)
-        n_holes = int(rng.integers(2, 6))
+        n_holes = int(rng.integers(conditions.holes[0], conditions.holes[1] + 1))
         centres = ps[cand[rng.integers(0, len(cand), n_holes)], :2] if len(cand) else np.zeros((0, 2))
         for c in centres:   # a handful of holes
-            r_major = rng.uniform(0.3, 1.2)
+            r_major = rng.uniform(*conditions.hole_radius_mm)
             r_minor = r_major * rng.uniform(0.5, 1.0)
             ang = rng.uniform(0.0, np.pi)
             d = ps[:, :2] - c
@@ -308,4 +373,41 @@ def simulate_scan(surface: FingerSurface, rng: np.random.Generator, *, name: str
     ps, pf, u, w, h = ps[keep], pf[keep], u[keep], w[keep], h[keep]
     noisy = ps.copy()
     noisy[:, 2] += rng.normal(0.0, noise, len(ps))
-    return SimulatedScan(name, PointCloud(noisy), pose, ScanTruth(u, w, h, pf), float(spacing_mm), noise)
+    displacement = None
+    if conditions.deformation_mm > 0:
+        displacement = smooth_displacement(pf, rng, conditions.deformation_mm,
+                                           conditions.deformation_wavelength_mm)
+        noisy += pose.apply_to_vectors(displacement)
+    return SimulatedScan(name, PointCloud(noisy), pose, ScanTruth(u, w, h, pf, displacement),
+                         float(spacing_mm), noise)
+
+
+def smooth_displacement(points: np.ndarray, rng: np.random.Generator, peak_mm: float,
+                        wavelength_mm: float = 16.0, modes: int = 6) -> np.ndarray:
+    """A smooth random displacement field, the soft tissue moving between two captures.
+
+    A sum of ``modes`` plane waves ``a_k sin(2 pi f_k . p + phi_k)`` with random directions f_k
+    (|f_k| = 1 / wavelength) and random vector amplitudes a_k, scaled so that the largest
+    displacement over ``points`` is ``peak_mm``. Over a finger (15-22 mm) a 16 mm wavelength bends
+    the surface by about one wave: no rigid motion can undo it.
+
+    Parameters
+    ----------
+    points : (N, 3) finger-frame points, mm.
+    rng : numpy Generator (4 * modes + ... draws).
+    peak_mm : largest displacement magnitude, mm.
+    wavelength_mm : wavelength of the plane waves, mm.
+    modes : number of plane waves.
+
+    Returns
+    -------
+    (N, 3) float64 displacement, mm.
+    """
+    pts = np.asarray(points, float).reshape(-1, 3)
+    dirs = rng.normal(size=(modes, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    amps = rng.normal(size=(modes, 3))
+    phase = rng.uniform(0.0, 2 * np.pi, modes)
+    field = np.sin(pts @ dirs.T * (2 * np.pi / wavelength_mm) + phase) @ amps      # (N, 3)
+    peak = float(np.sqrt((field ** 2).sum(axis=1)).max()) if len(pts) else 0.0
+    return field * (peak_mm / peak) if peak > 0 else field

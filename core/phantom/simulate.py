@@ -14,7 +14,7 @@ from core.finger import FingerKind
 from core.phantom.contact import ContactSequence, simulate_rolling
 from core.phantom.pattern import RidgePattern, generate_ridge_pattern
 from core.phantom.photo import PHOTO_VIEWS, SimulatedPhoto, simulate_photo
-from core.phantom.scan import SCAN_SIDES, SimulatedScan, simulate_scan
+from core.phantom.scan import DEFAULT_SCAN_CONDITIONS, SCAN_SIDES, ScanConditions, SimulatedScan, simulate_scan
 from core.phantom.shape import FingerShape, sample_shape
 from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
 
@@ -172,7 +172,8 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> PhantomFinger:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY,
+                    scan_conditions: dict[str, ScanConditions] | None = None) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -185,6 +186,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
     minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
         1.0 is the pattern's natural density).
+    scan_conditions : per scan name, the :class:`core.phantom.scan.ScanConditions` of that scan
+        (missing names: the normal conditions); e.g. ``core.phantom.scan.HARD_SCAN_CONDITIONS``.
 
     Returns
     -------
@@ -214,7 +217,9 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     scans = []
     for name in SCAN_SIDES:
         clock.start(name)
-        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm))
+        conditions = (scan_conditions or {}).get(name, DEFAULT_SCAN_CONDITIONS)
+        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm,
+                                   conditions=conditions))
     photos = []
     for name in PHOTO_VIEWS:
         clock.start(name)
