@@ -12,6 +12,7 @@ import numpy as np
 from scipy.ndimage import binary_fill_holes
 
 from core.errors import PipelineError
+from core.fusion.ridges import fill_gaps
 from core.pose import Pose
 
 #: Points whose normal is farther than this from the view axis are left out of the maps (the
@@ -123,7 +124,8 @@ class OrthoMaps:
     depth : (H, W) float64, mean local depth (ridge relief signal) of the pixel's points, mm; NaN
         where empty.
     count : (H, W) int64, points per pixel.
-    observed : (H, W) bool, pixels with at least one point.
+    observed : (H, W) bool, pixels with at least one point, and one-pixel gaps between such
+        pixels (their values are their neighbours' Gaussian-weighted mean).
     mask : (H, W) bool, the foreground: ``observed`` closed, enclosed holes filled, largest
         connected region (the mask whose outer boundary gives the seam endpoints).
     pixel : (N,) int64, flat pixel index of each input point, -1 for points left out (facing
@@ -185,13 +187,22 @@ def project(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, grid: Gr
     sx, sy, sxx, sxy, syy, sxz, syz = sums
     z_centre = _plane_at_centre(cnt, sx, sy, sxx, sxy, syy, sxz, syz, grid.pitch_mm) + zm
     depth_mean = np.bincount(f, depth[sel], n_px) * inv
-    empty = cnt == 0
-    position = np.stack([cx.ravel(), cy.ravel(), z_centre], axis=1)
-    position[empty] = np.nan
-    depth_mean[empty] = np.nan
-    observed = ~empty.reshape(h, w)
-    return OrthoMaps(grid, position.reshape(h, w, 3), depth_mean.reshape(h, w),
-                     cnt.astype(np.int64).reshape(h, w), observed, foreground_mask(observed), flat)
+    known = (cnt > 0).reshape(h, w)
+    # one-pixel gaps between samples (a sparse scan, or one seen obliquely) take their
+    # neighbours' mean, so that two clouds' pixels overlap where their surfaces do
+    gaps = _close(known, 1) & ~known
+    values = np.stack([z_centre.reshape(h, w), depth_mean.reshape(h, w)], axis=-1)
+    if gaps.any():
+        filled, region = fill_gaps(values, known, 0.7, min_weight=0.05)
+        values = np.where(gaps[..., None], filled, values)
+        observed = known | (gaps & region)
+    else:
+        observed = known
+    values[~observed] = np.nan
+    position = np.stack([cx, cy, values[..., 0]], axis=-1)
+    position[~observed] = np.nan
+    return OrthoMaps(grid, position, values[..., 1], cnt.astype(np.int64).reshape(h, w), observed,
+                     foreground_mask(observed), flat)
 
 
 def _plane_at_centre(n, sx, sy, sxx, sxy, syy, sxz, syz, pitch) -> np.ndarray:
