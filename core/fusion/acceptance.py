@@ -23,6 +23,9 @@ class AcceptanceParams:
     max_residual_mm : largest ICP inlier RMS distance, mm.
     min_ridge_correlation : smallest correlation of the two scans' local depth (ridge relief)
         over the overlap; the same skin gives 0.5-0.95, unrelated skin about 0.
+    min_block_inliers, min_block_fraction : a fallback's ridge-block fit needs this many inlier
+        blocks and this fraction of its blocks (the same skin: 30-130 blocks, 75-100 %; two
+        fingers: at most 14 blocks, 17 %); a weaker fit is not refined further.
     """
 
     min_inliers: int = 6
@@ -30,6 +33,8 @@ class AcceptanceParams:
     min_overlap_mm2: float = 10.0
     max_residual_mm: float = 0.06
     min_ridge_correlation: float = 0.3
+    min_block_inliers: int = 10
+    min_block_fraction: float = 0.4
 
 
 DEFAULT_ACCEPTANCE = AcceptanceParams()
@@ -48,6 +53,8 @@ class FusionChecks:
     overlap_fraction : overlap area over the smaller scan's footprint there.
     ridge_correlation : correlation of the ridge relief over the overlap.
     failures : the failed checks, as sentences (empty when passed).
+    fit_inliers, fit_pairs : inliers and pairs of the coarse fit (minutia pairs, or ridge blocks
+        for a fallback).
     """
 
     method: str
@@ -57,6 +64,8 @@ class FusionChecks:
     overlap_fraction: float
     ridge_correlation: float
     failures: tuple[str, ...]
+    fit_inliers: int = 0
+    fit_pairs: int = 0
 
     @property
     def passed(self) -> bool:
@@ -66,7 +75,19 @@ class FusionChecks:
         return {"method": self.method, "inliers": self.inliers, "residual_mm": self.residual_mm,
                 "overlap_mm2": self.overlap_mm2, "overlap_fraction": self.overlap_fraction,
                 "ridge_correlation": self.ridge_correlation, "passed": self.passed,
-                "failures": list(self.failures)}
+                "failures": list(self.failures), "fit_inliers": self.fit_inliers,
+                "fit_pairs": self.fit_pairs}
+
+
+def check_blocks(method: str, inliers: int, blocks: int,
+                 params: AcceptanceParams = DEFAULT_ACCEPTANCE) -> FusionChecks | None:
+    """Pre-check of a fallback's ridge-block fit: None when it may go on to ICP, else the failed
+    FusionChecks (so the attempt is reported without refining it)."""
+    if inliers >= params.min_block_inliers and inliers >= params.min_block_fraction * max(blocks, 1):
+        return None
+    why = (f"only {inliers} of {blocks} ridge blocks agree on one alignment (at least "
+           f"{params.min_block_inliers} and {params.min_block_fraction:.0%} needed)")
+    return FusionChecks(method, 0, float("nan"), 0.0, 0.0, float("nan"), (why,), int(inliers), int(blocks))
 
 
 def check_fusion(method: str, inliers: int, residual_mm: float, overlap_mm2: float,

@@ -101,11 +101,12 @@ def coarse_rigid_fit(corr: Correspondences, *, threshold_mm: float = 0.2, seed: 
     pcs = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
     pct = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(tgt))
     idx = np.arange(len(src), dtype=np.int32)
-    result = _REG.registration_ransac_based_on_correspondence(
-        pcs, pct, o3d.utility.Vector2iVector(np.stack([idx, idx], axis=1)), threshold_mm,
-        _REG.TransformationEstimationPointToPoint(False), 3,
-        [_REG.CorrespondenceCheckerBasedOnEdgeLength(0.9)],
-        _REG.RANSACConvergenceCriteria(max_iterations, 0.9999))
+    with quiet_open3d():
+        result = _REG.registration_ransac_based_on_correspondence(
+            pcs, pct, o3d.utility.Vector2iVector(np.stack([idx, idx], axis=1)), threshold_mm,
+            _REG.TransformationEstimationPointToPoint(False), 3,
+            [_REG.CorrespondenceCheckerBasedOnEdgeLength(0.9)],
+            _REG.RANSACConvergenceCriteria(max_iterations, 0.9999))
     m = np.asarray(result.transformation)
     if not np.all(np.isfinite(m)) or np.allclose(m, np.eye(4)) and result.fitness == 0:
         return None
@@ -123,6 +124,12 @@ def coarse_rigid_fit(corr: Correspondences, *, threshold_mm: float = 0.2, seed: 
         return None
     d = _distances(pose, src[inliers], tgt[inliers])
     return RigidFit(pose, inliers, float(np.sqrt(np.mean(d ** 2))), "minutiae")
+
+
+def quiet_open3d():
+    """Context manager: Open3D prints only errors (its warnings go to stdout, where they would
+    corrupt a command's JSON output)."""
+    return o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error)
 
 
 def pose_from_matrix(m: np.ndarray) -> Pose:

@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from core.errors import PipelineError, PointCloudError
-from core.fusion.acceptance import DEFAULT_ACCEPTANCE, AcceptanceParams, FusionChecks, check_fusion
+from core.fusion.acceptance import DEFAULT_ACCEPTANCE, AcceptanceParams, FusionChecks, check_blocks, \
+    check_fusion
 from core.fusion.coarse import RigidFit, coarse_rigid_fit
 from core.fusion.correspondences import Correspondences, ScanFeatures, minutia_correspondences, \
     render_scan, scan_features
@@ -282,6 +283,10 @@ def fuse(left: PointCloud, right: PointCloud, params: FusionParams = DEFAULT_FUS
                                              method=name, seed=params.seed)
             if refined is None:
                 continue
+            weak = check_blocks(name, refined.n_inliers, len(refined.inliers), params.acceptance)
+            if weak is not None:
+                attempts.append(_Attempt(refined, None, weak))
+                continue
             attempts.append(_try(refined, scans, params, timer, params.icp_overlap_mm))
             if attempts[-1].checks.passed:
                 break
@@ -347,6 +352,13 @@ def _rough_fits(name: str, scans: _ScanPair, params: FusionParams) -> tuple:
 
 def _try(fit: RigidFit, scans: _ScanPair, params: FusionParams, timer: _Timer, overlap_mm: float) -> _Attempt:
     """Refine one coarse fit by ICP, project both scans in the mosaic view, apply the acceptance test."""
+    attempt = _refine_and_check(fit, scans, params, timer, overlap_mm)
+    checks = replace(attempt.checks, fit_inliers=fit.n_inliers, fit_pairs=len(fit.inliers))
+    return replace(attempt, checks=checks)
+
+
+def _refine_and_check(fit: RigidFit, scans: _ScanPair, params: FusionParams, timer: _Timer,
+                      overlap_mm: float) -> _Attempt:
     rl, rr = scans.rendering_left, scans.rendering_right
     with timer("refine"):
         try:

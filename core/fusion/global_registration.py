@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.fusion.coarse import RigidFit, pose_from_matrix
+from core.fusion.coarse import RigidFit, pose_from_matrix, quiet_open3d
 from core.open3d_loader import o3d
 
 _REG = o3d.pipelines.registration
@@ -53,6 +53,11 @@ def geometric_registration(source: np.ndarray, source_normals: np.ndarray, targe
     RigidFit with method "fpfh-ransac" or "fpfh-fgr" (``inliers`` are the feature matches kept by
     the final fit, ``residual_mm`` their RMS distance), or None when nothing consistent was found.
     """
+    with quiet_open3d():
+        return _geometric_registration(source, source_normals, target, target_normals, voxel_mm, method, seed)
+
+
+def _geometric_registration(source, source_normals, target, target_normals, voxel_mm, method, seed):
     o3d.utility.random.seed(int(seed))
     src = _downsample(source, source_normals, voxel_mm)
     tgt = _downsample(target, target_normals, voxel_mm)

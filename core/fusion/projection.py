@@ -213,7 +213,7 @@ def _plane_at_centre(n, sx, sy, sxx, sxy, syy, sxz, syz, pitch) -> np.ndarray:
     pixel size) makes pixels with fewer than three points, or collinear ones, fall back to the
     mean (a = 0).
     """
-    eps = 1e-3 * pitch * pitch * np.maximum(n, 1.0)
+    eps = 1e-4 * pitch * pitch * np.maximum(n, 1.0)
     a11, a12, a13 = n, sx, sy
     a22, a23, a33 = sxx + eps, sxy, syy + eps
     b1, b2, b3 = np.zeros_like(n), sxz, syz          # sum of (z - mean) over the pixel is 0

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from core.errors import PipelineError
-from core.fusion.coarse import pose_from_matrix
+from core.fusion.coarse import pose_from_matrix, quiet_open3d
 from core.open3d_loader import o3d
 from core.fusion import transforms
 from core.pose import Pose
@@ -117,11 +117,12 @@ def refine_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarra
     current = init.matrix()
     result = None
     for max_dist, width in stages:
-        result = _REG.registration_icp(
-            src, tgt, float(max_dist), current,
-            _REG.TransformationEstimationPointToPlane(_REG.TukeyLoss(k=float(width))),
-            _REG.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7,
-                                        max_iteration=int(iterations)))
+        with quiet_open3d():
+            result = _REG.registration_icp(
+                src, tgt, float(max_dist), current,
+                _REG.TransformationEstimationPointToPlane(_REG.TukeyLoss(k=float(width))),
+                _REG.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7,
+                                            max_iteration=int(iterations)))
         current = np.asarray(result.transformation)
     pose = pose_from_matrix(current)
     fitness, rmse = point_to_plane_residual(transforms.apply(pose, source[si]), target[ti], target_normals[ti],

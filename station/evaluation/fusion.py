@@ -115,6 +115,7 @@ def measure_pair(surface, left, right, params: FusionParams, *, area: bool = Tru
     fig["residual_rms_mm"] = res.residual_rms_mm
     fig["ridge_correlation"] = res.checks.ridge_correlation
     fig["minutia_inliers"] = res.checks.inliers
+    fig["fit_inliers"], fig["fit_pairs"] = res.checks.fit_inliers, res.checks.fit_pairs
     fig["mosaicked"] = res.mosaicked
     fused = res.fused
     pick = np.random.default_rng(0).permutation(len(fused))[:SURFACE_SAMPLE]
@@ -198,6 +199,10 @@ def _impostors(clouds, labels, params, count: int, progress) -> list[dict]:
                     "max_ridge_correlation": max((c["ridge_correlation"] for c in attempts
                                                   if np.isfinite(c["ridge_correlation"])), default=float("nan")),
                     "max_minutia_inliers": max((c["inliers"] for c in attempts), default=0),
+                    "max_block_inliers": max((c["fit_inliers"] for c in attempts if c["method"] != "minutiae"),
+                                             default=0),
+                    "max_block_fraction": max((c["fit_inliers"] / c["fit_pairs"] for c in attempts
+                                               if c["method"] != "minutiae" and c["fit_pairs"]), default=0.0),
                     "attempts": attempts})
         progress(f"impostor {labels[a]} x {labels[b]}: {'FUSED' if res.ok else 'declined'}; "
                  f"best ridge correlation {out[-1]['max_ridge_correlation']:.3f}")
@@ -239,6 +244,12 @@ def _summary(pairs: list[dict], labels: list[str], impostors: list[dict], args) 
             "genuine_minutia_inliers_min": min((p["minutia_inliers"] for p in fused if p["method"] == "minutiae"),
                                                default=0),
             "impostor_minutia_inliers_max": max((i["max_minutia_inliers"] for i in impostors), default=0),
+            "genuine_block_inliers_min": min((p["fit_inliers"] for p in fused if p["method"] != "minutiae"),
+                                             default=None),
+            "genuine_block_fraction_min": min((p["fit_inliers"] / max(p["fit_pairs"], 1) for p in fused
+                                               if p["method"] != "minutiae"), default=None),
+            "impostor_block_inliers_max": max((i["max_block_inliers"] for i in impostors), default=0),
+            "impostor_block_fraction_max": max((i["max_block_fraction"] for i in impostors), default=0.0),
         },
         "methods": {m: sum(1 for p in fused if p["method"] == m) for m in sorted({p["method"] for p in fused})},
         "failures": [{"pair": lab, "reason": p["reason"] or f"rms to truth {p.get('rms_to_truth_mm'):.3f} mm"}
