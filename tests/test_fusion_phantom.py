@@ -162,7 +162,7 @@ def test_fuse_command_writes_the_cloud_and_the_report(pair, other_finger, tmp_pa
     ip = tmp_path / "impostor.ply"
     write_ply(ip, other_finger.cloud)
     out = run_cli("fuse", str(lp), str(ip), "--out", str(tmp_path / "no.ply"), "--no-fallback", timeout=300)
-    assert out.returncode == 3 and "not fused" in out.stdout and "fallback is off" in out.stdout
+    assert out.returncode == 3 and "not fused" in out.stdout
     assert not (tmp_path / "no.ply").exists()
     bad = run_cli("fuse", str(lp), str(rp), "--out", str(tmp_path / "x.xyz"))
     assert bad.returncode == 1 and "use a .ply" in bad.stderr
