@@ -76,8 +76,8 @@ class FusionParams:
     fallback_voxel_mm: float = DEFAULT_VOXEL_MM
     icp_stages: tuple = DEFAULT_STAGES
     icp_overlap_mm: float = 0.4
-    icp_max_source: int = 20000
-    icp_max_target: int = 60000
+    icp_max_source: int = 10000
+    icp_max_target: int = 40000
     grid_mm: float = 0.1
     lam: float = DEFAULT_LAMBDA
     band_mm: float = DEFAULT_BAND_MM

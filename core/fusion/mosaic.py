@@ -303,10 +303,10 @@ def blend_points(candidates: np.ndarray, v_left: np.ndarray, v_right: np.ndarray
     distance from p_c to the farther of p_L and p_R (C,), i.e. to the other scan); the caller
     forms p* (and blends normals and depth alike).
     """
-    d_l, i_l = cKDTree(v_left).query(candidates, workers=-1)
-    d_r, i_r = cKDTree(v_right).query(candidates, workers=-1)
-    w_r, _ = cKDTree(e_left).query(candidates, workers=-1)
-    w_l, _ = cKDTree(e_right).query(candidates, workers=-1)
+    d_l, i_l = cKDTree(v_left).query(candidates, workers=1)
+    d_r, i_r = cKDTree(v_right).query(candidates, workers=1)
+    w_r, _ = cKDTree(e_left).query(candidates, workers=1)
+    w_l, _ = cKDTree(e_right).query(candidates, workers=1)
     return i_l, i_r, w_l, w_r, np.maximum(d_l, d_r)
 
 

@@ -73,13 +73,13 @@ def overlap_samples(source: np.ndarray, target: np.ndarray, init: Pose, *, overl
     si = subsample(len(source), 4 * max_source, seed)
     ti = subsample(len(target), max_target, seed + 1)
     moved = transforms.apply(init, source[si])
-    d, _ = cKDTree(target[ti]).query(moved, distance_upper_bound=overlap_mm, workers=-1)
+    d, _ = cKDTree(target[ti]).query(moved, distance_upper_bound=overlap_mm, workers=1)
     s_ov = si[np.isfinite(d)]
     if len(s_ov) == 0:
         return s_ov, ti[:0]
     s_ov = s_ov[subsample(len(s_ov), max_source, seed + 2)]
     d2, _ = cKDTree(transforms.apply(init, source[s_ov])).query(target[ti], distance_upper_bound=overlap_mm,
-                                                     workers=-1)
+                                                     workers=1)
     return s_ov, ti[np.isfinite(d2)]
 
 
@@ -134,7 +134,7 @@ def point_to_plane_residual(source: np.ndarray, target: np.ndarray, target_norma
                             max_dist_mm: float) -> tuple[float, float]:
     """Fraction of ``source`` points with a target point within ``max_dist_mm`` and the RMS of
     their distances along the target normal, mm (NaN when none)."""
-    d, j = cKDTree(target).query(source, distance_upper_bound=max_dist_mm, workers=-1)
+    d, j = cKDTree(target).query(source, distance_upper_bound=max_dist_mm, workers=1)
     ok = np.isfinite(d)
     if not ok.any():
         return 0.0, float("nan")
