@@ -357,3 +357,11 @@ def test_smooth_displacement_peak(peak):
     pts = np.random.default_rng(0).uniform(-10, 10, size=(2000, 3))
     d = smooth_displacement(pts, np.random.default_rng(1), peak)
     assert np.isclose(np.linalg.norm(d, axis=1).max(), peak)
+
+
+def test_unknown_fallback_is_refused():
+    from core.errors import PipelineError
+    from core.fusion import FusionParams
+
+    with pytest.raises(PipelineError, match="ridge"):
+        FusionParams(fallback=("ransac-everything",))

@@ -13,7 +13,7 @@ import numpy as np
 from core.fusion.coarse import RigidFit, coarse_rigid_fit
 from core.fusion.correspondences import Correspondences, sample_position_map
 from core.fusion.projection import bisector_frame, project, shared_grid
-from core.fusion.ridges import fill_gaps, match_blocks, normalise_ridges
+from core.fusion.ridges import RIDGE_SMOOTH_MM, RIDGE_WINDOW_MM, fill_gaps, match_blocks, normalise_ridges
 from core.fusion import transforms
 from core.pose import Pose
 
@@ -58,9 +58,9 @@ def block_correspondences(left: ScanGeometry, right: ScanGeometry, init: Pose, *
     db, kb = fill_gaps(mb.depth, mb.observed)
     pos_a, _ = fill_gaps(ma.position, ma.observed)
     pos_b, _ = fill_gaps(mb.position, mb.observed)
-    sigma = 0.3 / BLOCK_PITCH_MM
+    sigma, smooth = RIDGE_WINDOW_MM / BLOCK_PITCH_MM, RIDGE_SMOOTH_MM / BLOCK_PITCH_MM
     centres, matches, peak = match_blocks(
-        normalise_ridges(da, ka, sigma), ka, normalise_ridges(db, kb, sigma), kb,
+        normalise_ridges(da, ka, sigma, smooth), ka, normalise_ridges(db, kb, sigma, smooth), kb,
         block_px=int(round(BLOCK_MM / BLOCK_PITCH_MM)), stride_px=int(round(STRIDE_MM / BLOCK_PITCH_MM)),
         search_px=int(round(search_mm / BLOCK_PITCH_MM)))
     good = peak >= MIN_BLOCK_NCC

@@ -14,7 +14,7 @@ from scipy.ndimage import maximum_filter
 from core.errors import PipelineError
 from core.fusion.coarse import RigidFit
 from core.fusion.refine import subsample
-from core.fusion.ridges import fill_gaps, masked_ncc, normalise_ridges
+from core.fusion.ridges import RIDGE_SMOOTH_MM, RIDGE_WINDOW_MM, fill_gaps, masked_ncc, normalise_ridges
 from core.fusion import transforms
 from core.pose import Pose
 
@@ -118,7 +118,7 @@ class CylinderMap:
 
 def cylinder_map(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, frame: Pose, *,
                  pitch_mm: float = 0.1, radius_mm: float = CYLINDER_RADIUS_MM,
-                 max_points: int = 150000) -> CylinderMap:
+                 max_points: int = 600000) -> CylinderMap:
     """Rasterise a scan's local depth on the cylinder about ``frame``'s y axis.
 
     Points whose normal faces away from the axis (cos < 0.3 with the radial direction) are left
@@ -130,7 +130,8 @@ def cylinder_map(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, fra
     points, normals : (N, 3) scan frame; depth : (N,) local depth, mm.
     frame : Pose, scan frame -> axis frame (:func:`axis_frame`).
     pitch_mm, radius_mm : map pixel size (arc length at ``radius_mm``) and reference radius.
-    max_points : subsample size.
+    max_points : subsample size (every point of a scan by default: each pixel averages its
+        points, which a noisy scan needs).
 
     Returns
     -------
@@ -153,8 +154,8 @@ def cylinder_map(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, fra
     mean = np.bincount(flat, depth[sel][ok], h * w) / np.maximum(cnt, 1)
     known = (cnt > 0).reshape(h, w)
     filled, region = fill_gaps(mean.reshape(h, w), known, 1.0)
-    return CylinderMap(normalise_ridges(filled, region, 0.3 / pitch_mm), region, phi0, y0, pitch_mm,
-                       radius_mm)
+    ridges = normalise_ridges(filled, region, RIDGE_WINDOW_MM / pitch_mm, RIDGE_SMOOTH_MM / pitch_mm)
+    return CylinderMap(ridges, region, phi0, y0, pitch_mm, radius_mm)
 
 
 def _rotation_about_y(angle: float) -> np.ndarray:

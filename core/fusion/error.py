@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from core.fusion.projection import OrthoMaps
+from core.fusion.ridges import RIDGE_SMOOTH_MM
 
 #: Overlap pixels this close to the overlap's border are left out of the figures (a pixel there
 #: holds a cloud's last, grazing samples).
@@ -29,8 +30,9 @@ class DepthDiscrepancy:
     median_abs_mm : its median, mm.
     pixels : number of overlap pixels measured.
     area_mm2 : their area, mm^2.
-    ridge_correlation : Pearson correlation of the two clouds' mean local depth (ridge relief)
-        over the same pixels: about 1 when the ridges coincide, about 0 for unrelated skin.
+    ridge_correlation : Pearson correlation of the two clouds' mean local depth (ridge relief,
+        smoothed by :data:`core.fusion.ridges.RIDGE_SMOOTH_MM` against pixel noise) over the same
+        pixels: about 1 when the ridges coincide, about 0 for unrelated skin.
     """
 
     per_pixel: np.ndarray
@@ -69,9 +71,17 @@ def depth_discrepancy(maps_a: OrthoMaps, maps_b: OrthoMaps,
     n = int(region.sum())
     corr = float("nan")
     if n >= 10:
-        da, db = maps_a.depth[region], maps_b.depth[region]
+        sigma = RIDGE_SMOOTH_MM / maps_a.grid.pitch_mm
+        da, db = _smoothed(maps_a.depth, maps_a.observed, sigma)[region], _smoothed(maps_b.depth, maps_b.observed, sigma)[region]
         if da.std() > 0 and db.std() > 0:
             corr = float(np.corrcoef(da, db)[0, 1])
     mean = float(vals.mean()) if n else float("nan")
     med = float(np.median(vals)) if n else float("nan")
     return DepthDiscrepancy(diff, mean, med, n, n * maps_a.grid.pitch_mm ** 2, corr)
+
+
+def _smoothed(values: np.ndarray, known: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Gaussian smoothing of a map over its known pixels (normalised convolution)."""
+    w = cv2.GaussianBlur(known.astype(np.float32), (0, 0), sigma_px)
+    x = cv2.GaussianBlur(np.where(known, np.nan_to_num(values), 0.0).astype(np.float32), (0, 0), sigma_px)
+    return (x / np.maximum(w, 1e-6)).astype(np.float64)

@@ -84,6 +84,11 @@ class FusionParams:
     acceptance: AcceptanceParams = DEFAULT_ACCEPTANCE
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.fallback if f not in FALLBACKS]
+        if unknown:
+            raise PipelineError(f"unknown fusion fallback {unknown[0]!r}: use any of {FALLBACKS}")
+
 
 DEFAULT_FUSION = FusionParams()
 
@@ -270,25 +275,10 @@ def fuse(left: PointCloud, right: PointCloud, params: FusionParams = DEFAULT_FUS
     attempts = []
     if fit is not None and fit.n_inliers >= params.min_coarse_inliers:
         attempts.append(_try(fit, scans, params, timer, params.icp_overlap_mm))
-    for name in params.fallback:
-        if attempts and attempts[-1].checks.passed:
-            break
-        if name not in FALLBACKS:
-            raise PipelineError(f"unknown fusion fallback {name!r}: use one of {FALLBACKS}")
-        with timer("fallback"):
-            rough = _rough_fits(name, scans, params)
-        for guess in rough:
-            with timer("fallback"):
-                refined = refine_with_blocks(scans.geometry_left, scans.geometry_right, guess.pose,
-                                             method=name, seed=params.seed)
-            if refined is None:
-                continue
-            weak = check_blocks(name, refined.n_inliers, len(refined.inliers), params.acceptance)
-            if weak is not None:
-                attempts.append(_Attempt(refined, None, weak))
-                continue
-            attempts.append(_try(refined, scans, params, timer, params.icp_overlap_mm))
-            if attempts[-1].checks.passed:
+    if not (attempts and attempts[-1].checks.passed):
+        for attempt in _fallback_attempts(scans, params, timer):
+            attempts.append(attempt)
+            if attempt.checks.passed:
                 break
     diag = FusionDiagnostics(fl, fr, corr, attempts=tuple(a.checks for a in attempts))
     accepted = next((a for a in attempts if a.checks.passed), None)
@@ -335,6 +325,23 @@ class _ScanPair:
     def geometry_right(self) -> ScanGeometry:
         d = self.rendering_right.depth
         return ScanGeometry(self.right.points, d.normals, d.depth)
+
+
+def _fallback_attempts(scans: _ScanPair, params: FusionParams, timer: _Timer):
+    """Yield the fallbacks' attempts in order: each global step's candidates, refined by ridge
+    blocks, pre-checked, then refined by ICP and tested (the caller stops at the first accepted)."""
+    for name in params.fallback:
+        with timer("fallback"):
+            rough = _rough_fits(name, scans, params)
+        for guess in rough:
+            with timer("fallback"):
+                refined = refine_with_blocks(scans.geometry_left, scans.geometry_right, guess.pose,
+                                             method=name, seed=params.seed)
+            if refined is None:
+                continue
+            weak = check_blocks(name, refined.n_inliers, len(refined.inliers), params.acceptance)
+            yield _Attempt(refined, None, weak) if weak is not None else \
+                _try(refined, scans, params, timer, params.icp_overlap_mm)
 
 
 def _rough_fits(name: str, scans: _ScanPair, params: FusionParams) -> tuple:

@@ -1,5 +1,8 @@
 """Ridge-relief maps and their correlation: gap filling, local normalisation, masked NCC, block matching.
 
+Lengths of the ridge band: the relief is smoothed by :data:`RIDGE_SMOOTH_MM` and normalised over
+:data:`RIDGE_WINDOW_MM` (a ridge period is 0.4-0.55 mm).
+
 The tools of the geometry fallback: the ridge relief (local depth) is the finest geometry of a
 scan, and correlating it locates the same skin in two scans when minutiae are too few.
 """
@@ -7,6 +10,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+
+#: Gaussian smoothing of the relief before correlating, mm: keeps 60-75 % of a ridge period's
+#: amplitude and removes most of the noise of a 5x noisier scan sampled at 0.03 mm.
+RIDGE_SMOOTH_MM = 0.06
+#: Window of the local normalisation, mm.
+RIDGE_WINDOW_MM = 0.3
 
 
 def fill_gaps(values: np.ndarray, known: np.ndarray, sigma_px: float = 1.0,
@@ -37,15 +46,21 @@ def fill_gaps(values: np.ndarray, known: np.ndarray, sigma_px: float = 1.0,
     return (out[..., 0] if v.ndim == 2 else out), region
 
 
-def normalise_ridges(values: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
+def normalise_ridges(values: np.ndarray, mask: np.ndarray, sigma_px: float,
+                     smooth_px: float = 0.0) -> np.ndarray:
     """Local zero-mean, unit-variance ridge signal: ``(v - mean) / std`` over a Gaussian window.
 
     Removes the slow trends (shape, a scan's depth bias) and equalises the contrast, so that weak
-    and strong relief correlate alike. (H, W) -> (H, W) float32, 0 outside ``mask``.
+    and strong relief correlate alike; ``smooth_px`` first smooths the values inside the mask
+    (Gaussian), which removes the pixel-scale noise of a noisy scan and keeps the ridges.
+    (H, W) -> (H, W) float32, 0 outside ``mask``.
     """
     m = mask.astype(np.float32)
     w = cv2.GaussianBlur(m, (0, 0), sigma_px)
     x = np.where(mask, np.nan_to_num(values), 0.0).astype(np.float32)
+    if smooth_px > 0:
+        ws = cv2.GaussianBlur(m, (0, 0), smooth_px)
+        x = np.where(mask, cv2.GaussianBlur(x, (0, 0), smooth_px) / np.maximum(ws, 1e-6), 0.0).astype(np.float32)
     mu = cv2.GaussianBlur(x, (0, 0), sigma_px) / np.maximum(w, 1e-6)
     d = np.where(mask, x - mu, 0.0).astype(np.float32)
     sd = np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma_px) / np.maximum(w, 1e-6))
