@@ -1,10 +1,6 @@
 """Ridge-relief maps and their correlation: gap filling, local normalisation, masked NCC, block matching.
 
-Lengths of the ridge band: the relief is smoothed by :data:`RIDGE_SMOOTH_MM` and normalised over
-:data:`RIDGE_WINDOW_MM` (a ridge period is 0.4-0.55 mm).
-
-The tools of the geometry fallback: the ridge relief (local depth) is the finest geometry of a
-scan, and correlating it locates the same skin in two scans when minutiae are too few.
+The relief (local depth) is a scan's finest geometry; correlating it finds the same skin in two scans.
 """
 from __future__ import annotations
 
