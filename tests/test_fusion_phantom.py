@@ -159,11 +159,23 @@ def test_fuse_command_writes_the_cloud_and_the_report(pair, other_finger, tmp_pa
     names = {p.name for p in (tmp_path / "rep").iterdir()}
     assert {"penalty.png", "sides.png", "unwrapped-left.png", "unwrapped-right.png", "unwrapped-fused.png",
             "discrepancy-histogram.png", "report.json"} <= names
+    again = run_cli("fuse", str(lp), str(rp), "--out", str(op))
+    assert again.returncode == 1 and "exists" in again.stderr and "--force" in again.stderr
+    again = run_cli("fuse", str(lp), str(rp), "--out", str(tmp_path / "new.ply"), "--report", str(tmp_path / "rep"))
+    assert again.returncode == 1 and "--report" in again.stderr and "--force" in again.stderr
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("not a report")
+    foreign = run_cli("fuse", str(lp), str(rp), "--out", str(tmp_path / "new.ply"), "--report",
+                      str(tmp_path / "mine"), "--force")
+    assert foreign.returncode == 1 and (tmp_path / "mine" / "notes.txt").exists()
     ip = tmp_path / "impostor.ply"
     write_ply(ip, other_finger.cloud)
-    out = run_cli("fuse", str(lp), str(ip), "--out", str(tmp_path / "no.ply"), "--no-fallback", timeout=300)
+    out = run_cli("fuse", str(lp), str(ip), "--out", str(tmp_path / "no.ply"), "--no-fallback",
+                  "--report", str(tmp_path / "rep"), "--force", timeout=300)
     assert out.returncode == 3 and "not fused" in out.stdout
     assert not (tmp_path / "no.ply").exists()
+    assert json.loads((tmp_path / "rep" / "report.json").read_text())["fused"] is False
+    assert not (tmp_path / "rep" / "unwrapped-fused.png").exists()
     bad = run_cli("fuse", str(lp), str(rp), "--out", str(tmp_path / "x.xyz"))
     assert bad.returncode == 1 and "use a .ply" in bad.stderr
 

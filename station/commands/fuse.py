@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from station.errors import UsageError
+from station.outputs import FORCE_HELP, check_output_file, prepare_output_folder
 
 #: Exit status when the scans are valid but are not fused (different fingers, no overlap, ...).
 EXIT_NOT_FUSED = 3
@@ -27,11 +28,21 @@ def register(sub) -> None:
     p.add_argument("right", metavar="RIGHT", help="right side scan, millimetres")
     p.add_argument("--out", required=True, metavar="FUSED", help="fused cloud to write (.ply)")
     p.add_argument("--report", metavar="DIR", default=None,
-                   help="also write the report pictures and report.json into this folder")
+                   help="also write the report pictures and report.json into this folder (a new or "
+                        "empty folder, or an earlier report with --force)")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP + "; a --report folder is replaced "
+                   "only when it holds an earlier fusion report")
     p.add_argument("--no-fallback", action="store_true",
                    help="use the minutia registration only (no geometry-only fallback)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run)
+
+
+def is_fusion_report(folder: Path) -> bool:
+    """True when ``folder`` holds only what ``--report`` writes (report.json and PNG pictures)."""
+    files = list(Path(folder).iterdir())
+    return (Path(folder) / "report.json").is_file() and all(
+        f.is_file() and (f.name == "report.json" or f.suffix == ".png") for f in files)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,6 +55,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: the fused cloud is written as PLY; use a .ply file name")
     if not out.parent.exists():
         raise UsageError(f"--out {out}: folder {out.parent} does not exist")
+    check_output_file(out, args.force)
+    if args.report:
+        prepare_output_folder(Path(args.report), args.force, ours=is_fusion_report,
+                              what="a fusion report", option="--report")
     t0 = time.perf_counter()
     left = read_point_cloud(args.left)
     right = read_point_cloud(args.right)
