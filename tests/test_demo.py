@@ -69,6 +69,9 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert min(figures["minutiae"].values()) > 10
     assert figures["contact_genuine_median"] > 0.2              # impostors score about 0.05
     assert min(figures["image_vs_contact"].values()) > 0.08
+    (fusion,) = finger["stages"]["fusion"]                   # issue 12's stage, through the runner
+    assert fusion["reason"] is None and fusion["method"] in ("minutiae", "ridge")
+    assert 0 < fusion["fusion_error_mm"] < 0.05 and fusion["figures"]["points"] > 10_000
     assert set(summary["not_available"]) == {"fusion", "pose", "contact-registration",
                                              "contactless-registration"} - \
         set(summary["stages"])

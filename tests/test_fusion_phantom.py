@@ -198,7 +198,8 @@ def test_stage_stores_the_cloud_and_the_figures(database, tmp_path, fused):  # n
         assert np.isclose(row.fusion_error_mm, fused.fusion_error_mm)
         assert np.isclose(row.fusion_rms_mm, fused.residual_rms_mm)
         art = s.scalar(select(Artifact).where(Artifact.name == ARTIFACT_NAME))
-        assert art.kind == "cloud" and row.figures["artifact_id"] == art.id
+        assert art.kind == "cloud" and art.subtype == "fused-3d"
+        assert row.figures["points"] == len(fused.fused) and "stage_seconds" not in row.figures
         reasons = s.scalars(select(Result.reason).where(Result.stage == "fusion")).all()
         assert "not fused: test" in reasons
     data = database.blobs.get_bytes(art.blob_sha256) if hasattr(database.blobs, "get_bytes") else None

@@ -62,9 +62,10 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
                for e in events if e.stage == "extract")
     with database.read_session() as s:
         runs = s.execute(select(PipelineRun.stage, PipelineRun.status)).all()
-        assert sorted(runs) == [("extract", "ok"), ("unwrap-generic", "ok")]
+        fusion = [("fusion", "ok")] if "fusion" not in unavailable else []    # issue 12's stage
+        assert sorted(runs) == sorted([("extract", "ok"), ("unwrap-generic", "ok")] + fusion)
         kinds = dict(s.execute(select(Artifact.kind, func.count()).group_by(Artifact.kind)).all())
-        assert kinds == {"image": 2, "other": 2, "template": 10}
+        assert kinds == {"image": 2, "other": 2, "template": 10, **({"cloud": 1} if fusion else {})}
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(

@@ -32,7 +32,7 @@ class FusionStageResult:
     inliers : inlier pairs of the accepted fit.
     fusion_error_mm : mean absolute depth discrepancy in the overlap, mm.
     fusion_rms_mm : ICP residual RMS (point to plane) between the aligned scans, mm.
-    figures : JSON-ready details (transform, checks, stage times, points).
+    figures : JSON-ready details (transform, acceptance checks, points), floats to 9 decimals.
     capture_ids : session capture ids of the left and right scans (None when unknown).
     """
 
@@ -47,8 +47,24 @@ class FusionStageResult:
     capture_ids: tuple = (None, None)
 
 
+#: Decimals kept in the stored figures (mm, degrees): the last bits of Open3D's parallel sums vary
+#: from run to run, and a resumed run must store the same figures as an uninterrupted one.
+DECIMALS = 9
+
+
 def _finite(x: float) -> float | None:
-    return float(x) if x is not None and x == x and abs(x) != float("inf") else None
+    return round(float(x), DECIMALS) if x is not None and x == x and abs(x) != float("inf") else None
+
+
+def _rounded(value):
+    """``value`` (JSON-ready) with every float rounded to :data:`DECIMALS` decimals."""
+    if isinstance(value, float):
+        return round(value, DECIMALS)
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_rounded(v) for v in value]
+    return value
 
 
 def stage_result(result: FusionResult, capture_ids: tuple = (None, None)) -> FusionStageResult:
@@ -56,8 +72,9 @@ def stage_result(result: FusionResult, capture_ids: tuple = (None, None)) -> Fus
     from core.io.pointcloud_io import ply_bytes
 
     summary = result.summary()
-    figures = {k: summary[k] for k in ("transform", "checks", "correspondences", "mosaicked", "note",
-                                       "points", "seam_pixels", "stage_seconds")}
+    # no stage times: the runner records the run's duration, and stored figures are reproducible
+    figures = _rounded({k: summary[k] for k in ("transform", "checks", "correspondences", "mosaicked",
+                                                "note", "points", "seam_pixels")})
     return FusionStageResult(result.ok, result.reason,
                              ply_bytes(result.fused) if result.ok else None, result.method,
                              int(result.inliers), _finite(result.fusion_error_mm),
@@ -89,15 +106,14 @@ def store_fusion(database, finger_id: int, result: FusionStageResult, *, session
     """
     from db.importer import record_result, store_artifact
 
-    figures = dict(result.figures)
     if result.fused and result.ply is not None:
-        figures["artifact_id"] = store_artifact(
+        store_artifact(
             database, finger_id, "cloud", ARTIFACT_NAME, result.ply, media="application/x-ply",
             subtype=CLOUD_SUBTYPE, pipeline_run_id=pipeline_run_id, source_capture_id=left_capture_id,
             meta={"frame": "scan-left", "method": result.method})
     return record_result(database, finger_id, NAME, session_id=session_id, pipeline_run_id=pipeline_run_id,
                          method=result.method, reason=result.reason, inliers=result.inliers,
-                         figures=figures, fusion_error_mm=result.fusion_error_mm,
+                         figures=dict(result.figures), fusion_error_mm=result.fusion_error_mm,
                          fusion_rms_mm=result.fusion_rms_mm)
 
 
