@@ -1,0 +1,465 @@
+"""Contact registration: pose-aware unwrapping that makes a 3D finger match a contact impression.
+
+Paper: "Registration Between Contact-Based 2D and 3D Fingerprints". Steps: initial pairs, pose,
+rigid transformation, pose-aware unwrapping, final 2D alignment and cropping (iterated).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+from scipy.interpolate import RBFInterpolator
+
+from core.errors import InputError, PipelineError
+from core.image import FingerImage, ImageModality
+from core.minutiae import MCCTemplate, build_template, get_extractor
+from core.minutiae.extractor import ExtractionResult, MinutiaeExtractor
+from core.minutiae.match import match
+from core.pose import Pose
+from core.register.align2d import Rigid2D, crop_region, fit_rigid, warp_to_frame
+from core.register.deformation import DeformationField, deformation_field, empty_field
+from core.register.gallery import GalleryFinger, lift, move_to_pose, unwrap_moved
+from core.register.scaled_ortho import PoseFit, platen_mm, ransac_pose, refine_pose
+from core.views import Rendering
+
+#: Stage names of the paper's runtime table, in its order.
+STAGES = ("general_unwrapping", "feature_extraction", "pose_estimation", "rigid_transformation",
+          "pose_aware_unwrapping", "alignment_cropping")
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Parameters of the contact registration (lengths at the impression's resolution).
+
+    Attributes
+    ----------
+    pose_tol_mm : 2D error within which a 2D-3D pair supports a pose (RANSAC and refit), mm.
+    align_tol_px : error within which a matched minutia pair supports the 2D alignment, pixels.
+    min_impression_minutiae : an impression with fewer minutiae is "not registered".
+    min_pose_inliers : fewer pairs agreeing on a pose end the registration ("not registered").
+    min_inliers : the final 2D alignment needs at least this many inliers to be accepted.
+    min_inlier_fraction : ... and at least this fraction of the matched pairs.
+    max_rms_px : ... and an inlier RMS error at most this.
+    max_rounds : match -> pose -> re-unwrap rounds (continued while the inlier count grows).
+    near_contact_depth_mm : part of the cloud kept at a pose (see core.register.gallery).
+    crop_margin_px : the impression's region is grown by this much before cropping.
+    boundary_points : points sampled along the impression's contact boundary (pose term).
+    boundary_inset_px : the boundary is taken this far inside the region.
+    loose_tol_px : pairs within this of a rigid fit feed the deformation fields.
+    seed : seed of the RANSAC sampler (results are deterministic).
+    """
+
+    pose_tol_mm: float = 0.5
+    align_tol_px: float = 10.0
+    min_impression_minutiae: int = 8
+    min_pose_inliers: int = 6
+    min_inliers: int = 10
+    min_inlier_fraction: float = 0.4
+    max_rms_px: float = 6.0
+    max_rounds: int = 3
+    near_contact_depth_mm: float = 3.5
+    crop_margin_px: int = 8
+    boundary_points: int = 80
+    boundary_inset_px: int = 2
+    loose_tol_px: float = 20.0
+    seed: int = 0
+
+
+DEFAULT_PARAMS = ContactParams()
+
+
+@dataclass(frozen=True)
+class RoundResult:
+    """One match -> pose -> re-unwrap round.
+
+    Attributes
+    ----------
+    pairs : matched pairs lifted to 3D and offered to the pose.
+    pose_inliers : pairs the pose explains within ``pose_tol_mm``.
+    pose : the estimated contact Pose (None when the round found none).
+    pose_residual_px : mean 2D error of the pose's inliers (eq. contact_obj), pixels.
+    boundary_rms_mm : height spread of the lifted contact boundary about its plane, mm.
+    inliers : matched pairs of the re-unwrapped image that the 2D rigid alignment explains.
+    matched : pairs matched between the re-unwrapped image and the impression.
+    rms_px : their RMS error, pixels.
+    """
+
+    pairs: int
+    pose_inliers: int
+    pose: Pose | None
+    pose_residual_px: float
+    boundary_rms_mm: float
+    inliers: int = 0
+    matched: int = 0
+    rms_px: float = float("nan")
+
+
+@dataclass(frozen=True, eq=False)
+class ContactRegistration:
+    """The registration of one contact impression against one 3D finger.
+
+    Attributes
+    ----------
+    registered : the pose passed the acceptance test (see ``reason`` otherwise).
+    reason : None, or ``"not registered: ..."`` saying why.
+    pose : Pose cloud -> platen (rotation R3, scale k, translation (t_x, t_y, 0) mm), the
+        estimate of the best round; None when no pose was found. Kept even when not registered
+        (for diagnosis); never use it then.
+    inliers : inliers of the final 2D alignment (best round; 0 without one).
+    matched : pairs matched in that round.
+    residual_px : RMS error of those inliers, pixels.
+    pose_inliers, pose_residual_px : the pose fit of the best round.
+    generic_inliers : inliers of the same 2D alignment applied to the generic unwrapped image.
+    rounds : tuple of RoundResult.
+    image : FingerImage (UNWRAPPED_3D, bright ridges) of the pose-aware image in the impression's
+        frame, cropped to its region; ``position_map`` in the cloud frame. None unless registered.
+    alignment : Rigid2D pose-aware unwrapped image -> impression (None unless registered).
+    rendering : the pose-aware Rendering (uncropped) of the best round, or None.
+    score_generic : matcher score of the generic unwrapped image against the impression.
+    score_pose_aware : matcher score of ``image`` against the impression (NaN unless registered).
+    deformation_generic, deformation_pose_aware : DeformationField of each image.
+    impression_minutiae : minutiae found in the impression; impression_quality : 0-100.
+    stage_seconds : seconds per stage (:data:`STAGES`; ``general_unwrapping`` is the gallery's,
+        paid once per finger) plus ``scoring``.
+    cpu_seconds : CPU seconds (time.process_time) of the per-impression stages.
+    """
+
+    registered: bool
+    reason: str | None
+    pose: Pose | None
+    inliers: int
+    matched: int
+    residual_px: float
+    pose_inliers: int
+    pose_residual_px: float
+    generic_inliers: int
+    rounds: tuple
+    image: FingerImage | None
+    alignment: Rigid2D | None
+    rendering: Rendering | None
+    score_generic: float
+    score_pose_aware: float
+    deformation_generic: DeformationField
+    deformation_pose_aware: DeformationField
+    impression_minutiae: int
+    impression_quality: float
+    stage_seconds: dict = field(default_factory=dict)
+    cpu_seconds: float = 0.0
+
+    def contact_image(self) -> np.ndarray | None:
+        """The pose-aware image as a contact print: dark ridges on white, (H, W) uint8."""
+        if self.image is None:
+            return None
+        return as_contact_print(self.image)
+
+
+def as_contact_print(image: FingerImage) -> np.ndarray:
+    """A rendering (bright ridges, mask) as a contact print: dark ridges, white outside the mask."""
+    m = image.mask if image.mask is not None else np.ones(image.shape, bool)
+    return np.where(m, 255 - image.pixels, 255).astype(np.uint8)
+
+
+class _Timer:
+    """Accumulates wall-clock seconds per stage."""
+
+    def __init__(self) -> None:
+        self.seconds = {s: 0.0 for s in STAGES[1:]}
+        self.seconds["scoring"] = 0.0
+        self._name, self._t0 = None, 0.0
+        self.cpu0 = time.process_time()
+
+    def start(self, name: str) -> None:
+        self.stop()
+        self._name, self._t0 = name, time.perf_counter()
+
+    def stop(self) -> None:
+        if self._name is not None:
+            self.seconds[self._name] += time.perf_counter() - self._t0
+            self._name = None
+
+
+def contact_boundary(mask: np.ndarray, n_points: int, inset_px: int, margin_px: int = 4) -> np.ndarray:
+    """Points (col, row) along the outer boundary of a contact region, ``inset_px`` inside it,
+    evenly spaced; points within ``margin_px`` of the image border (where the image, not the
+    contact, ends the region) are left out.
+
+    Returns
+    -------
+    (B, 2) float64 (B <= n_points; 0 rows for an empty region).
+    """
+    m = np.asarray(mask, np.uint8)
+    if inset_px > 0:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * inset_px + 1, 2 * inset_px + 1))
+        m = cv2.erode(m, k)
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros((0, 2))
+    c = max(contours, key=len)[:, 0, :].astype(np.float64)
+    c = c[np.linspace(0, len(c) - 1, min(n_points, len(c))).astype(np.int64)]
+    h, w = m.shape
+    keep = ((c[:, 0] >= margin_px) & (c[:, 0] < w - margin_px)
+            & (c[:, 1] >= margin_px) & (c[:, 1] < h - margin_px))
+    return c[keep]
+
+
+def _boundary_in_3d(source: Rendering, src_px: np.ndarray, dst_px: np.ndarray,
+                    boundary_px: np.ndarray) -> np.ndarray:
+    """The impression's boundary lifted to the 3D finger: a thin-plate spline through the
+    inlier pairs (impression -> source image) carries each boundary point into the source
+    image, whose pixel-to-3D map gives its point (cloud frame)."""
+    if len(boundary_px) == 0 or len(src_px) < 4:
+        return np.zeros((0, 3))
+    try:
+        tps = RBFInterpolator(dst_px, src_px, kernel="thin_plate_spline", smoothing=1.0)
+        carried = tps(boundary_px)
+    except (np.linalg.LinAlgError, ValueError):     # collinear pairs: no spline
+        return np.zeros((0, 3))
+    pts, _, ok = lift(source, carried)
+    return pts[ok]
+
+
+def _start_from_boundary(start: Pose, boundary: np.ndarray) -> Pose:
+    """The RANSAC pose with its tilt replaced by the boundary plane's: the smallest rotation
+    taking the plane's normal (as the start pose sees it) onto the platen normal."""
+    if len(boundary) < 6:
+        return start
+    c = boundary.mean(axis=0)
+    _, _, vt = np.linalg.svd(boundary - c)
+    n = start.rotation @ vt[2]
+    n = n if n[2] >= 0 else -n
+    axis = np.cross(n, [0.0, 0.0, 1.0])
+    s, cth = np.linalg.norm(axis), n[2]
+    if s < 1e-9:
+        return start
+    from scipy.spatial.transform import Rotation
+
+    fix = Rotation.from_rotvec(axis / s * np.arctan2(s, cth)).as_matrix()
+    return Pose(fix @ start.rotation, start.translation, start.scale)
+
+
+def estimate_pose(source: Rendering, src_px: np.ndarray, dst_px: np.ndarray,
+                  boundary_px: np.ndarray, ppi: float, shape: tuple[int, int], params: ContactParams,
+                  rng: np.random.Generator) -> tuple[PoseFit | None, float, int]:
+    """Step 2: the scaled orthographic pose from matched minutiae.
+
+    Each pair (source image pixel, impression pixel) becomes a 2D-3D pair through the source's
+    pixel-to-3D map; RANSAC over minimal triples finds the pairs that agree; the contact
+    boundary is lifted through them; robust least squares refines the pose from the RANSAC
+    start and from that start with the boundary plane's tilt, keeping the fit with more inliers.
+
+    Returns
+    -------
+    (PoseFit or None, boundary RMS mm, number of pairs lifted to 3D).
+    """
+    pts, _, ok = lift(source, src_px)
+    if ok.sum() < 3:
+        return None, float("nan"), int(ok.sum())
+    p3, q2 = pts[ok], platen_mm(dst_px[ok], ppi, shape)
+    first = ransac_pose(p3, q2, params.pose_tol_mm, rng)
+    if first is None or first.n_inliers < params.min_pose_inliers:
+        return first, float("nan"), int(ok.sum())
+    inl = first.inliers
+    bnd = _boundary_in_3d(source, src_px[ok][inl], dst_px[ok][inl], boundary_px)
+    fits = []
+    for start in (first.pose, _start_from_boundary(first.pose, bnd)):
+        fit = refine_pose(p3[inl], q2[inl], start, params.pose_tol_mm, boundary=bnd)
+        err = np.linalg.norm(fit.pose.apply(p3)[:, :2] - q2, axis=1)
+        fits.append(replace(fit, inliers=err < params.pose_tol_mm, errors_mm=err))
+    best = max(fits, key=lambda f: (f.n_inliers, -f.residual_mm if np.isfinite(f.residual_mm) else -1e9))
+    return best, best.boundary_rms_mm, int(ok.sum())
+
+
+def _matched(src: MCCTemplate, dst: MCCTemplate) -> tuple[float, np.ndarray, np.ndarray]:
+    """Score and matched pixel positions (src, dst) of two templates."""
+    res = match(src, dst)
+    pairs = res.pairs
+    return (res.score, src.minutiae[pairs[:, 0], :2].astype(np.float64),
+            dst.minutiae[pairs[:, 1], :2].astype(np.float64))
+
+
+def _loose_field(src_px, dst_px, region, ppi, tol_px) -> DeformationField:
+    """Deformation field from the pairs that a loose rigid fit keeps (wrong pairs left out)."""
+    fit = fit_rigid(src_px, dst_px, tol_px)
+    if fit is None:
+        return empty_field(25.4 / ppi)
+    return deformation_field(src_px[fit.inliers], dst_px[fit.inliers], region, ppi)
+
+
+def _not_registered(reason: str) -> str:
+    return "not registered: " + reason
+
+
+def register_contact(gallery: GalleryFinger, impression: FingerImage, *,
+                     params: ContactParams = DEFAULT_PARAMS,
+                     extractor: MinutiaeExtractor | None = None,
+                     impression_extraction: ExtractionResult | None = None,
+                     impression_template: MCCTemplate | None = None) -> ContactRegistration:
+    """Register one contact impression against a 3D gallery finger (pose-aware unwrapping).
+
+    Steps (paper, "Registration Between Contact-Based 2D and 3D Fingerprints"):
+
+    1. *initial pairs*: the impression's minutiae matched (MCC, spectral correspondences)
+       against the generic unwrapped image, lifted to 2D-3D pairs by its pixel-to-3D map;
+    2. *pose*: the scaled orthographic pose (k, R3, t3) by RANSAC and robust refinement
+       (:func:`estimate_pose`);
+    3. *3D rigid transformation* and *pose-aware unwrapping* of the part that can touch the
+       platen; the re-unwrapped image matched against the impression and *aligned* (2D rigid,
+       RANSAC); rounds 1-3 repeat 1-3 from the re-unwrapped image while the inliers grow;
+    4. the best round's image warped into the impression's frame and *cropped* to its region,
+       if it passes the acceptance test (inliers, inlier fraction, RMS).
+
+    Parameters
+    ----------
+    gallery : GalleryFinger (:func:`core.register.gallery.prepare_gallery`).
+    impression : FingerImage of the contact impression (dark ridges), its ppi set.
+    params : ContactParams.
+    extractor : minutiae extractor (default fpstation's; the gallery's should be the same).
+    impression_extraction, impression_template : the impression's minutiae when already known
+        (e.g. one impression registered against many fingers).
+
+    Returns
+    -------
+    ContactRegistration (``registered`` False with a reason for an impostor, a blank or too
+    small impression, or a pose that does not hold).
+
+    Raises
+    ------
+    ImageError
+        ``impression`` is not a FingerImage.
+    """
+    if not isinstance(impression, FingerImage):
+        raise InputError(f"the impression must be a FingerImage, got {type(impression).__name__}")
+    ex = extractor or get_extractor("fpstation", keep_maps=True)
+    ppi = impression.ppi
+    rng = np.random.default_rng(params.seed)
+    clock = _Timer()
+    clock.start("feature_extraction")
+    res = impression_extraction if impression_extraction is not None else ex.extract(impression)
+    n_imp = len(res.minutiae)
+    region = res.mask if res.mask is not None else np.ones(impression.shape, bool)
+    empty = empty_field(25.4 / ppi)
+    base = dict(pose=None, inliers=0, matched=0, residual_px=float("nan"), pose_inliers=0,
+                pose_residual_px=float("nan"), generic_inliers=0, rounds=(), image=None,
+                alignment=None, rendering=None, score_generic=0.0, score_pose_aware=float("nan"),
+                deformation_generic=empty, deformation_pose_aware=empty,
+                impression_minutiae=n_imp, impression_quality=float(res.quality))
+
+    def finish(registered: bool, reason: str | None, **kw) -> ContactRegistration:
+        clock.stop()
+        stage = {"general_unwrapping": float(gallery.seconds.get("general_unwrapping", 0.0))}
+        stage.update(clock.seconds)
+        fields = dict(base)
+        fields.update(kw)
+        return ContactRegistration(registered, reason, stage_seconds=stage,
+                                   cpu_seconds=time.process_time() - clock.cpu0, **fields)
+
+    if n_imp < params.min_impression_minutiae:
+        why = res.reason or "too small, blank or unreadable"
+        return finish(False, _not_registered(
+            f"the impression has {n_imp} minutiae (at least {params.min_impression_minutiae} "
+            f"needed): {why}"))
+    tpl_imp = impression_template if impression_template is not None else build_template(res.minutiae, ppi)
+    score_g, g_src, g_dst = _matched(gallery.template, tpl_imp)
+    base["score_generic"] = score_g
+    boundary = contact_boundary(region, params.boundary_points, params.boundary_inset_px)
+
+    clock.start("alignment_cropping")
+    g_fit = fit_rigid(g_src, g_dst, params.align_tol_px)
+    base["generic_inliers"] = prev_inliers = 0 if g_fit is None else g_fit.n_inliers
+
+    rounds: list[RoundResult] = []
+    best = None                      # (round index, rendering, Rigid2D, fit, src, dst)
+    source, src, dst = gallery.generic, g_src, g_dst
+    for _ in range(params.max_rounds):
+        clock.start("pose_estimation")
+        fit, brms, n_lifted = estimate_pose(source, src, dst, boundary, ppi, impression.shape, params, rng)
+        if fit is None or fit.n_inliers < params.min_pose_inliers:
+            got = 0 if fit is None else fit.n_inliers
+            rounds.append(RoundResult(n_lifted, got, None, float("nan"), float("nan")))
+            break
+        pitch = 25.4 / ppi
+        rr = RoundResult(n_lifted, fit.n_inliers, fit.pose, fit.residual_mm / pitch, brms)
+        clock.start("rigid_transformation")
+        try:
+            moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm)
+            clock.start("pose_aware_unwrapping")
+            rendering = unwrap_moved(moved, ppi)
+        except PipelineError as exc:
+            rounds.append(rr)
+            base["reason_detail"] = str(exc)
+            break
+        clock.start("alignment_cropping")
+        pa = ex.extract(rendering.unwrapped.image)
+        if len(pa.minutiae) < 3:
+            rounds.append(rr)
+            break
+        tpl_pa = build_template(pa.minutiae, ppi)
+        _, p_src, p_dst = _matched(tpl_pa, tpl_imp)
+        align = fit_rigid(p_src, p_dst, params.align_tol_px)
+        n_in = 0 if align is None else align.n_inliers
+        rr = replace(rr, inliers=n_in, matched=len(p_src),
+                     rms_px=float("nan") if align is None else align.rms_px)
+        rounds.append(rr)
+        if best is None or n_in > best[2].n_inliers:
+            best = (len(rounds) - 1, rendering, align, fit, p_src, p_dst)
+        if n_in <= prev_inliers:
+            break
+        prev_inliers = n_in
+        source, src, dst = rendering, p_src, p_dst
+
+    clock.start("alignment_cropping")
+    base["rounds"] = tuple(rounds)
+    base.pop("reason_detail", None)
+    if best is None:
+        r0 = rounds[0] if rounds else None
+        if r0 is not None and r0.pose is None:
+            why = (f"only {r0.pose_inliers} of {len(g_src)} matched minutiae agree on a pose "
+                   f"(at least {params.min_pose_inliers} needed)")
+        else:
+            why = "the 3D finger could not be unwrapped at the estimated pose"
+        return finish(False, _not_registered(why))
+    _, rendering, align, fit, p_src, p_dst = best
+    base.update(pose=fit.pose, pose_inliers=fit.n_inliers,
+                pose_residual_px=fit.residual_mm / (25.4 / ppi), rendering=rendering)
+    n_in = 0 if align is None else align.n_inliers
+    frac = n_in / max(len(p_src), 1)
+    base.update(inliers=n_in, matched=len(p_src),
+                residual_px=float("nan") if align is None else align.rms_px)
+    failed = []
+    if n_in < params.min_inliers:
+        failed.append(f"{n_in} matched minutiae fit the final alignment (at least "
+                      f"{params.min_inliers} needed)")
+    elif frac < params.min_inlier_fraction:
+        failed.append(f"only {n_in} of {len(p_src)} matched minutiae fit the final alignment "
+                      f"(at least {params.min_inlier_fraction:.0%} needed)")
+    elif align.rms_px > params.max_rms_px:
+        failed.append(f"the final alignment leaves {align.rms_px:.1f} px RMS (at most "
+                      f"{params.max_rms_px:g} px accepted)")
+    if failed:
+        return finish(False, _not_registered(failed[0]))
+
+    shape = impression.shape
+    un = rendering.unwrapped.image
+    pix, msk = warp_to_frame(un.pixels, un.mask, align, shape)
+    crop = crop_region(region, params.crop_margin_px)
+    msk &= crop
+    m = align.matrix().astype(np.float32)
+    pos_cloud = rendering.positions_in_cloud_frame(un.position_map)
+    pos = cv2.warpAffine(np.nan_to_num(pos_cloud, nan=0.0).astype(np.float32), m,
+                         (shape[1], shape[0]), flags=cv2.INTER_LINEAR)
+    pos[~msk] = np.nan
+    image = FingerImage(np.where(msk, pix, 0).astype(np.uint8), ppi=ppi,
+                        modality=ImageModality.UNWRAPPED_3D, mask=msk, position_map=pos)
+    clock.start("scoring")
+    fin = ex.extract(image)
+    score_pa = 0.0
+    field_pa = empty
+    if fin.minutiae:
+        tpl_fin = build_template(fin.minutiae, ppi)
+        score_pa, f_src, f_dst = _matched(tpl_fin, tpl_imp)
+        field_pa = _loose_field(f_src, f_dst, region, ppi, params.loose_tol_px)
+    field_g = _loose_field(g_src, g_dst, region, ppi, params.loose_tol_px)
+    return finish(True, None, image=image, alignment=align, score_pose_aware=score_pa,
+                  deformation_generic=field_g, deformation_pose_aware=field_pa)
