@@ -4,6 +4,7 @@ Contact region by pressing depth, arc-length flattening on the platen, smooth el
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -14,11 +15,14 @@ from core.errors import InputError
 from core.image import MM_PER_INCH
 from core.minutia import direction_from_vector
 from core.pose import Pose, rotation_from_euler
+from core.phantom.conditions import ConditionFields, ContactConditions
+from core.phantom.elastic import DEFAULT_ELASTIC, ElasticParams, press
 from core.phantom.scan import splat_samples
 from core.phantom.surface import FingerSurface
 
 __all__ = ["ContactImpression", "ContactSequence", "ElasticDistortion", "depth_from_pressure",
-           "simulate_contact", "simulate_rolling", "CONTACT_PPI", "sampled_indices"]
+           "simulate_contact", "simulate_rolling", "CONTACT_PPI", "sampled_indices",
+           "CONTACT_MODELS"]
 
 CONTACT_PPI = 500.0
 #: Pressing depth at pressure 1.0, mm (an index finger then makes about 150-250 mm^2 of contact).
@@ -27,7 +31,13 @@ DEPTH_AT_UNIT_PRESSURE_MM = 1.7
 #: its more curved sides (curvature radius ~0.64 of the half-width there, ~1.25 on the pad), which
 #: keeps the rolled print's width even; the pressure grows as (roll / amplitude)^2.
 ROLL_SIDE_GAIN = 0.4
+#: Contact models: "arclength" (the default: contact within the pressing depth, flattened by
+#: arc-length integration) and "elastic" (core.phantom.elastic: membrane on a Pasternak
+#: foundation, in-plane elasticity, friction-limited slip).
+CONTACT_MODELS = ("arclength", "elastic")
 _BAND_MM = 1.2           # samples this far beyond the pressing depth are kept for the maps
+#: Gap (mm) below which a point of the elastic model's solution counts as touching.
+_ELASTIC_GAP_TOL_MM = 0.003
 _EPS_MM = 0.02           # finite-difference step in skin coordinates, mm
 
 
@@ -245,9 +255,61 @@ class _ContactModel:
                 break
         return u, w
 
+    def _elastic_maps(self, pts: np.ndarray, nrm: np.ndarray, cell: np.ndarray, cnt: np.ndarray,
+                      depth_mm: float, params: ElasticParams):
+        """Flattening maps of the elastic model on the map grid.
+
+        The undeformed surface's height and slopes (cell means of the samples, gaps filled by
+        normalised blurring) are averaged onto a grid of twice the pitch, pressed
+        (:func:`core.phantom.elastic.press`) and the solution interpolated back.
+
+        Returns
+        -------
+        xmap, ymap : (gh, gw) platen position (mm) of the skin over each map node;
+        gap : (gh, gw) mm (>= 0 in contact); pressure : (gh, gw) in [0, 1].
+        """
+        ncell = self.gh * self.gw
+        nz = nrm[:, 2]
+        sums = [np.bincount(cell, v, ncell).reshape(self.gh, self.gw)
+                for v in (pts[:, 2], -nrm[:, 0] / nz, -nrm[:, 1] / nz)]
+        cb = cv2.GaussianBlur(cnt, (0, 0), 0.7)
+        have = cb > 0.3
+        fields = [np.where(have, cv2.GaussianBlur(v, (0, 0), 0.7) / np.maximum(cb, 1e-9), np.nan)
+                  for v in sums]
+        # 2 x 2 block means onto the solver grid (pitch 2 g)
+        h2, w2 = self.gh // 2, self.gw // 2
+
+        def down(a):
+            b = a[:2 * h2, :2 * w2].reshape(h2, 2, w2, 2)
+            return np.nanmean(b, axis=(1, 3))
+
+        with warnings.catch_warnings():       # all-NaN blocks off the surface stay NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            z, sx, sy = (down(f) for f in fields)
+        z = np.where(np.isfinite(z) & np.isfinite(sx) & np.isfinite(sy), z, np.nan)
+        sol = press(z, sx, sy, 2.0 * self.g, depth_mm, params)
+        size = (2 * w2, 2 * h2)
+
+        def up(a):
+            full = np.zeros((self.gh, self.gw))
+            full[:2 * h2, :2 * w2] = cv2.resize(a.astype(np.float64), size, interpolation=cv2.INTER_LINEAR)
+            if self.gh > 2 * h2:
+                full[2 * h2:] = full[2 * h2 - 1]
+            if self.gw > 2 * w2:
+                full[:, 2 * w2:] = full[:, 2 * w2 - 1:2 * w2]
+            return full
+
+        gap = up(np.nan_to_num(sol.gap, nan=-10.0))
+        cols, rows = np.meshgrid(np.arange(self.gw, dtype=np.float64), np.arange(self.gh, dtype=np.float64))
+        xg = (cols - 0.5 * (self.gw - 1)) * self.g
+        yg = (0.5 * (self.gh - 1) - rows) * self.g
+        return xg + up(sol.ux), yg + up(sol.uy), gap, up(sol.pressure)
+
     def render(self, rot: np.ndarray, place_xy: tuple[float, float], depth_mm: float,
                distortion: ElasticDistortion, t_seq: float, rng: np.random.Generator, *,
-               keep_uw: bool, style: dict, first_uw: tuple[float, float] | None = None) -> ContactImpression:
+               keep_uw: bool, style: dict, first_uw: tuple[float, float] | None = None,
+               conditions: ConditionFields | None = None, model: str = "arclength",
+               elastic: ElasticParams = DEFAULT_ELASTIC) -> ContactImpression:
         """One impression at rotation ``rot`` with the first contact placed at ``place_xy`` (mm).
 
         Steps: (1) slopes of the undeformed finger over a 0.2 mm platen grid and arc-length maps
@@ -256,6 +318,9 @@ class _ContactModel:
         platen), plus the elastic distortion; (2) surface samples mapped through them and
         splatted into the 500 ppi image, giving per-pixel (u, w) and depth; (3) ink where ridge
         crests touch within the pressing depth; (4) the true minutiae through the same maps.
+        With ``model="elastic"`` step (1) is the elastic press (:func:`core.phantom.elastic.press`)
+        and contact and pressure in (2)-(4) come from its solution; ``conditions`` change the
+        ink and the image (core.phantom.conditions).
         """
         surf = self.surface
         uc, wc = self.first_contact(rot) if first_uw is None else first_uw
@@ -288,24 +353,29 @@ class _ContactModel:
         sy = 1.0 + np.minimum(np.where(cb > 1e-3, cv2.GaussianBlur(ay, (0, 0), 0.7) / wgt, 0.0), 2.0)
         fx = np.concatenate([np.zeros((self.gh, 1)), np.cumsum(0.5 * (sx[:, 1:] + sx[:, :-1]), axis=1)], axis=1)
         fy = np.concatenate([np.zeros((1, self.gw)), np.cumsum(0.5 * (sy[1:] + sy[:-1]), axis=0)], axis=0)
-        cf, rf = self.to_grid(np.array(place_xy[0]), np.array(place_xy[1]))
-        cf, rf = float(np.clip(cf, 0, self.gw - 2)), float(np.clip(rf, 0, self.gh - 2))
-        j0, a0 = int(cf), cf - int(cf)
-        i0, b0 = int(rf), rf - int(rf)
-        fx_c = fx[:, j0] * (1 - a0) + fx[:, j0 + 1] * a0
-        fy_c = fy[i0] * (1 - b0) + fy[i0 + 1] * b0
-        xmap = place_xy[0] + self.g * (fx - fx_c[:, None])
-        ymap = place_xy[1] - self.g * (fy - fy_c[None, :])
+        if model == "elastic":
+            xmap, ymap, gap_map, q_map = self._elastic_maps(pts[inb], nrm[inb], cell, cnt,
+                                                            depth_mm, elastic)
+        else:
+            cf, rf = self.to_grid(np.array(place_xy[0]), np.array(place_xy[1]))
+            cf, rf = float(np.clip(cf, 0, self.gw - 2)), float(np.clip(rf, 0, self.gh - 2))
+            j0, a0 = int(cf), cf - int(cf)
+            i0, b0 = int(rf), rf - int(rf)
+            fx_c = fx[:, j0] * (1 - a0) + fx[:, j0 + 1] * a0
+            fy_c = fy[i0] * (1 - b0) + fy[i0 + 1] * b0
+            xmap = place_xy[0] + self.g * (fx - fx_c[:, None])
+            ymap = place_xy[1] - self.g * (fy - fy_c[None, :])
         dx, dy = distortion(xmap, ymap, place_xy, t_seq)      # smooth: sampled on the map grid
         xmap, ymap = xmap + dx, ymap + dy
 
         def forward(u, w):
-            """Skin (u, w) -> image (col, row), depth z (mm) and base normal z (undeformed)."""
+            """Skin (u, w) -> image (col, row), depth z (mm), base normal z (undeformed) and
+            map-grid position (col, row) of the undeformed point."""
             fr = surf.frame(u, w)
             p = fr.points @ rot.T + trans
             c, r = self.to_grid(p[..., 0], p[..., 1])
             oc, orow = self.to_px(_bilinear(xmap, c, r), _bilinear(ymap, c, r))
-            return oc, orow, p[..., 2], fr.normals @ rot[2]
+            return oc, orow, p[..., 2], fr.normals @ rot[2], c, r
 
         # 2. splat the samples at their flattened, distorted positions into the image
         near = np.flatnonzero(pts[:, 2] >= -depth_mm - 2.0 * self.coarse)
@@ -313,7 +383,7 @@ class _ContactModel:
         su, sw = self.su[sel], self.sw[sel]
         u3 = np.stack([su, su + _EPS_MM, su])
         w3 = np.stack([sw, sw, sw + _EPS_MM])
-        oc, orow, oz, _ = forward(u3, w3)
+        oc, orow, oz, _, ogc, ogr = forward(u3, w3)
         ojac = np.empty((len(sel), 2, 2))
         ojac[:, 0, 0], ojac[:, 1, 0] = (oc[1] - oc[0]) / _EPS_MM, (orow[1] - orow[0]) / _EPS_MM
         ojac[:, 0, 1], ojac[:, 1, 1] = (oc[2] - oc[0]) / _EPS_MM, (orow[2] - orow[0]) / _EPS_MM
@@ -326,23 +396,45 @@ class _ContactModel:
         dzu = (oz[1] - oz[0])[wi] / _EPS_MM
         dzw = (oz[2] - oz[0])[wi] / _EPS_MM
         z_px = oz[0][wi] + dzu * (u_px - su[wi]) + dzw * (w_px - sw[wi])
-        contact = (z_px >= -depth_mm) & surf.on_surface(u_px, w_px) & (w_px <= self.w_crease)
+        if model == "elastic":
+            gcol = ogc[0][wi] + (ogc[1] - ogc[0])[wi] / _EPS_MM * (u_px - su[wi]) \
+                + (ogc[2] - ogc[0])[wi] / _EPS_MM * (w_px - sw[wi])
+            grow_ = ogr[0][wi] + (ogr[1] - ogr[0])[wi] / _EPS_MM * (u_px - su[wi]) \
+                + (ogr[2] - ogr[0])[wi] / _EPS_MM * (w_px - sw[wi])
+            touching = _bilinear(gap_map, gcol, grow_) >= -_ELASTIC_GAP_TOL_MM
+            q_px = np.clip(_bilinear(q_map, gcol, grow_), 0.0, 1.0)
+        else:
+            touching = z_px >= -depth_mm
+        contact = touching & surf.on_surface(u_px, w_px) & (w_px <= self.w_crease)
         mask = np.zeros((self.h, self.w), bool)
         flat = ospl.pixels
         mask.ravel()[flat[contact]] = True
 
         # 3. ridge contact: crests touch, thinner where pressure falls toward the boundary
-        q = np.clip((z_px + depth_mm) / depth_mm, 0.0, 1.0)[contact]
+        if model == "elastic":
+            q = q_px[contact]
+        else:
+            q = np.clip((z_px + depth_mm) / depth_mm, 0.0, 1.0)[contact]
         prof = surf.ridge_profile(u_px[contact], w_px[contact])
         thr = style["edge_threshold"] - (style["edge_threshold"] - style["centre_threshold"]) * q ** 0.75
+        if conditions is not None:
+            thr = thr + conditions.threshold_shift()
         ink = np.clip((prof - thr) / style["softness"] + 0.5, 0.0, 1.0)
         ink = ink * ink * (3 - 2 * ink) * np.clip(q / 0.04, 0.0, 1.0)
         ink *= _moisture(style, u_px[contact], w_px[contact])
+        if conditions is not None:
+            ink = conditions.ink(ink, u_px[contact], w_px[contact])
         img = (style["background"] * style["illumination"]).ravel()
         img[flat[contact]] -= (img[flat[contact]] - style["ridge"]) * ink
         img = img.reshape(self.h, self.w)
-        img = cv2.GaussianBlur(img, (0, 0), style["blur_px"])
+        blur = style["blur_px"]
+        if conditions is not None:
+            img = conditions.image(img, style["background"], style["ridge"])
+            blur = blur + conditions.blur_gain()
+        img = cv2.GaussianBlur(img, (0, 0), blur)
         img += np.float32(style["noise"]) * rng.standard_normal(img.shape, dtype=np.float32)
+        if conditions is not None:
+            img = conditions.add_noise(img)
         image = np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
         uw = None
@@ -358,12 +450,16 @@ class _ContactModel:
             d = m.direction_2d
             uu = np.stack([m.u, m.u + _EPS_MM * np.cos(d)])
             ww = np.stack([m.w, m.w - _EPS_MM * np.sin(d)])
-            mc, mr, mz, mnz = forward(uu, ww)
+            mc, mr, mz, mnz, mgc, mgr = forward(uu, ww)
             mpx = np.stack([mc[0], mr[0]], axis=1)
             mdir = direction_from_vector(mc[1] - mc[0], mr[1] - mr[0])
             ic, ir = np.rint(mc[0]).astype(np.int64), np.rint(mr[0]).astype(np.int64)
             inb = (ic >= 0) & (ic < self.w) & (ir >= 0) & (ir < self.h)
-            inside = inb & (mz[0] >= -depth_mm) & (mnz[0] > 0) & (m.w <= self.w_crease)
+            if model == "elastic":
+                touching = _bilinear(gap_map, mgc[0], mgr[0]) >= -_ELASTIC_GAP_TOL_MM
+            else:
+                touching = mz[0] >= -depth_mm
+            inside = inb & touching & (mnz[0] > 0) & (m.w <= self.w_crease)
             inside[inb] &= mask[ir[inb], ic[inb]]
         else:
             mpx, mdir, inside = np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool)
@@ -416,7 +512,9 @@ def _placement_offset(model: _ContactModel, rot: np.ndarray, depth_mm: float) ->
 def simulate_contact(surface: FingerSurface, rng: np.random.Generator, *, roll_deg: float = 0.0,
                      pitch_deg: float = 8.0, yaw_deg: float = 0.0, pressure: float = 1.0,
                      size_px: tuple[int, int] = (640, 640), coarse_spacing_mm: float = 0.12,
-                     keep_uw: bool = True) -> ContactImpression:
+                     keep_uw: bool = True, conditions: ContactConditions | None = None,
+                     contact_model: str = "arclength",
+                     elastic: ElasticParams = DEFAULT_ELASTIC) -> ContactImpression:
     """One FTIR impression of the finger pressed at a pose, its contact region centred on the platen.
 
     Parameters
@@ -429,25 +527,41 @@ def simulate_contact(surface: FingerSurface, rng: np.random.Generator, *, roll_d
     size_px : (H, W) of the platen image at 500 ppi.
     coarse_spacing_mm : pitch of the surface samples that are splatted, mm.
     keep_uw : keep the per-pixel (u, w) map.
+    conditions : skin and sensor conditions (core.phantom.conditions); None: the default
+        impression (the same bytes as without the option).
+    contact_model : "arclength" (default) or "elastic" (core.phantom.elastic).
+    elastic : parameters of the elastic model.
 
     Returns
     -------
     ContactImpression
     """
+    _check_model(contact_model)
+    if conditions is not None:
+        pressure = pressure * conditions.pressure_scale
     depth = depth_from_pressure(pressure)
     model = _ContactModel(surface, size_px, coarse_spacing_mm)
     rot = rotation_from_euler(*np.radians([roll_deg, pitch_deg, yaw_deg]))
     off = _placement_offset(model, rot, depth)
     dist = ElasticDistortion.random(rng)
+    fields = None if conditions is None else ConditionFields(conditions, size_px)
     return model.render(rot, (float(-off[0]), float(-off[1])), depth, dist, 0.0, rng,
-                        keep_uw=keep_uw, style=_style(rng, size_px))
+                        keep_uw=keep_uw, style=_style(rng, size_px), conditions=fields,
+                        model=contact_model, elastic=elastic)
+
+
+def _check_model(name: str) -> None:
+    if name not in CONTACT_MODELS:
+        raise InputError(f"unknown contact model {name!r}; use one of {CONTACT_MODELS}")
 
 
 def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_frames: int = 80,
                      pressure: float = 1.0, amplitude_deg: float | None = None,
                      pitch_deg: float | None = None, yaw_deg: float | None = None,
                      size_px: tuple[int, int] = (640, 640), coarse_spacing_mm: float = 0.12,
-                     n_sampled: int = 8, keep_all_uw: bool = False) -> ContactSequence:
+                     n_sampled: int = 8, keep_all_uw: bool = False,
+                     conditions: ContactConditions | None = None, contact_model: str = "arclength",
+                     elastic: ElasticParams = DEFAULT_ELASTIC) -> ContactSequence:
     """A rolling sequence: roll sweeping from -A to +A, the contact rolling across the platen.
 
     The finger rolls without slipping: at roll phi the first-contact point (skin coordinates
@@ -469,11 +583,17 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
     coarse_spacing_mm : pitch of the splatted surface samples, mm.
     n_sampled : frames sampled uniformly (:func:`sampled_indices`).
     keep_all_uw : keep the per-pixel (u, w) maps of every frame (else of the sampled ones).
+    conditions : skin and sensor conditions of the session (core.phantom.conditions; their
+        random fields come from ``conditions.seed``, so poses and distortion stay those of the
+        default sequence); None: the default sequence, byte for byte.
+    contact_model : "arclength" (default) or "elastic" (core.phantom.elastic).
+    elastic : parameters of the elastic model.
 
     Returns
     -------
-    ContactSequence
+    ContactSequence (``pressure`` is the nominal pressure, before ``conditions.pressure_scale``)
     """
+    _check_model(contact_model)
     if not (2 <= int(n_frames) <= 1000):
         raise InputError(f"n_frames must be in [2, 1000], got {n_frames!r}")
     n_frames = int(n_frames)
@@ -486,6 +606,11 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
     style = _style(rng, size_px)
     noise_rng = np.random.default_rng(rng.integers(0, 2 ** 63))
     model = _ContactModel(surface, size_px, coarse_spacing_mm)
+    nominal = pressure
+    fields = None
+    if conditions is not None:
+        pressure = pressure * conditions.pressure_scale
+        fields = ConditionFields(conditions, size_px)
     depth0 = depth_from_pressure(pressure)
     off = _placement_offset(model, rotation_from_euler(0.0, np.radians(pitch0), np.radians(yaw0)), depth0)
     sampled = sampled_indices(n_frames, n_sampled)
@@ -506,7 +631,7 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
         depth = depth_from_pressure(pressure * (1.0 + ROLL_SIDE_GAIN * side)
                                     * (1.0 + 0.08 * drift[2] * np.sin(np.pi * t)))
         imp = model.render(rot, place, depth, dist, float(t), noise_rng, keep_uw=i in keep, style=style,
-                           first_uw=(uc, wc))
+                           first_uw=(uc, wc), conditions=fields, model=contact_model, elastic=elastic)
         fcu.append(imp.first_contact_uw)
         fcp.append(imp.first_contact_px)
         frames.append(imp.image)
@@ -524,5 +649,5 @@ def simulate_rolling(surface: FingerSurface, rng: np.random.Generator, *, n_fram
         mins.append(imp.minutiae_inside)
     return ContactSequence(np.stack(frames), np.stack(masks), tuple(poses), np.array(rolls),
                            np.array(pitches), np.array(yaws), sampled, np.stack(mpx), np.stack(mdir),
-                           np.stack(mins), uw_maps, np.array(areas), np.array(depths), float(pressure),
+                           np.stack(mins), uw_maps, np.array(areas), np.array(depths), float(nominal),
                            np.stack(fcu), np.stack(fcp))

@@ -11,6 +11,7 @@ import numpy as np
 
 from core.errors import InputError
 from core.finger import FingerKind
+from core.phantom.conditions import ContactConditions, conditions_from_name
 from core.phantom.contact import ContactSequence, simulate_rolling
 from core.phantom.pattern import RidgePattern, generate_ridge_pattern
 from core.phantom.photo import PHOTO_VIEWS, SimulatedPhoto, simulate_photo
@@ -23,7 +24,7 @@ __all__ = ["SimulationProfile", "FULL", "SMALL", "PhantomFinger", "simulate_fing
 
 #: Order of the child generators spawned from the seed (adding parts appends, never reorders).
 PART_NAMES = ("shape", "pattern", "relief", "scan-left", "scan-right", "photo-frontal", "photo-left",
-              "photo-right", "contact")
+              "photo-right", "contact", "contact-conditions")
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,9 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> PhantomFinger:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY,
+                    contact_conditions: ContactConditions | str | None = None,
+                    contact_model: str = "arclength") -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -185,6 +188,10 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
     minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
         1.0 is the pattern's natural density).
+    contact_conditions : skin and sensor conditions of the contact frames: a ContactConditions,
+        a preset name (core.phantom.conditions.PRESETS) or ``"realistic"`` (a mix drawn from the
+        seed's "contact-conditions" generator); None: the default frames.
+    contact_model : "arclength" (default) or "elastic" (core.phantom.elastic).
 
     Returns
     -------
@@ -220,8 +227,12 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
         clock.start(name)
         photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size))
     clock.start("contact")
+    cond = contact_conditions
+    if isinstance(cond, str):
+        cond = conditions_from_name(cond, rngs["contact-conditions"])
     contact = simulate_rolling(surface, rngs["contact"], n_frames=profile.contact_frames, pressure=pressure,
-                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm)
+                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm,
+                               conditions=cond, contact_model=contact_model)
     clock.stop()
     return PhantomFinger(int(seed), kind, profile, shape, pattern, surface, relief, minutiae,
                          tuple(scans), tuple(photos), contact, timings, cpu)
