@@ -15,6 +15,7 @@ from scipy.interpolate import RBFInterpolator
 from core.errors import InputError, PipelineError
 from core.image import FingerImage, ImageModality
 from core.minutiae import MCCTemplate, build_template, get_extractor
+from core.minutiae.blas_threads import single_threaded_blas
 from core.minutiae.extractor import ExtractionResult, MinutiaeExtractor
 from core.minutiae.match import match
 from core.pose import Pose
@@ -121,9 +122,11 @@ class ContactRegistration:
     score_pose_aware : matcher score of ``image`` against the impression (NaN unless registered).
     deformation_generic, deformation_pose_aware : DeformationField of each image.
     impression_minutiae : minutiae found in the impression; impression_quality : 0-100.
-    stage_seconds : seconds per stage (:data:`STAGES`; ``general_unwrapping`` is the gallery's,
-        paid once per finger) plus ``scoring``.
-    cpu_seconds : CPU seconds (time.process_time) of the per-impression stages.
+    stage_seconds : wall-clock seconds per stage (:data:`STAGES`; ``general_unwrapping`` is the
+        gallery's, paid once per finger) plus ``scoring`` (the matcher's score of the result,
+        not a registration stage).
+    stage_cpu_seconds : CPU seconds (time.process_time) per stage, same keys.
+    cpu_seconds : CPU seconds of the whole call.
     """
 
     registered: bool
@@ -146,6 +149,7 @@ class ContactRegistration:
     impression_minutiae: int
     impression_quality: float
     stage_seconds: dict = field(default_factory=dict)
+    stage_cpu_seconds: dict = field(default_factory=dict)
     cpu_seconds: float = 0.0
 
     def contact_image(self) -> np.ndarray | None:
@@ -167,16 +171,18 @@ class _Timer:
     def __init__(self) -> None:
         self.seconds = {s: 0.0 for s in STAGES[1:]}
         self.seconds["scoring"] = 0.0
-        self._name, self._t0 = None, 0.0
+        self.cpu = dict(self.seconds)
+        self._name, self._t0, self._c0 = None, 0.0, 0.0
         self.cpu0 = time.process_time()
 
     def start(self, name: str) -> None:
         self.stop()
-        self._name, self._t0 = name, time.perf_counter()
+        self._name, self._t0, self._c0 = name, time.perf_counter(), time.process_time()
 
     def stop(self) -> None:
         if self._name is not None:
             self.seconds[self._name] += time.perf_counter() - self._t0
+            self.cpu[self._name] += time.process_time() - self._c0
             self._name = None
 
 
@@ -331,6 +337,16 @@ def register_contact(gallery: GalleryFinger, impression: FingerImage, *,
     """
     if not isinstance(impression, FingerImage):
         raise InputError(f"the impression must be a FingerImage, got {type(impression).__name__}")
+    # small products (3x3 rotations of large clouds, splines of a few dozen points) run faster
+    # on one BLAS thread, above all on a shared machine
+    with single_threaded_blas():
+        return _register(gallery, impression, params, extractor, impression_extraction,
+                         impression_template)
+
+
+def _register(gallery, impression, params, extractor, impression_extraction,
+              impression_template) -> ContactRegistration:
+    """The body of :func:`register_contact`."""
     ex = extractor or get_extractor("fpstation", keep_maps=True)
     ppi = impression.ppi
     rng = np.random.default_rng(params.seed)
@@ -350,9 +366,11 @@ def register_contact(gallery: GalleryFinger, impression: FingerImage, *,
         clock.stop()
         stage = {"general_unwrapping": float(gallery.seconds.get("general_unwrapping", 0.0))}
         stage.update(clock.seconds)
+        cpu = {"general_unwrapping": float(gallery.cpu_seconds.get("general_unwrapping", 0.0))}
+        cpu.update(clock.cpu)
         fields = dict(base)
         fields.update(kw)
-        return ContactRegistration(registered, reason, stage_seconds=stage,
+        return ContactRegistration(registered, reason, stage_seconds=stage, stage_cpu_seconds=cpu,
                                    cpu_seconds=time.process_time() - clock.cpu0, **fields)
 
     if n_imp < params.min_impression_minutiae:
@@ -415,7 +433,7 @@ def register_contact(gallery: GalleryFinger, impression: FingerImage, *,
     if best is None:
         r0 = rounds[0] if rounds else None
         if r0 is not None and r0.pose is None:
-            why = (f"only {r0.pose_inliers} of {len(g_src)} matched minutiae agree on a pose "
+            why = (f"{r0.pose_inliers} of the {len(g_src)} matched minutiae agree on a pose "
                    f"(at least {params.min_pose_inliers} needed)")
         else:
             why = "the 3D finger could not be unwrapped at the estimated pose"

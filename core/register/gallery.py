@@ -12,6 +12,7 @@ import numpy as np
 from core.errors import InputError, PipelineError
 from core.image import DEFAULT_PPI
 from core.minutiae import MCCTemplate, build_template, get_extractor
+from core.minutiae.blas_threads import single_threaded_blas
 from core.minutiae.extractor import ExtractionResult, MinutiaeExtractor
 from core.pointcloud import PointCloud
 from core.pose import Pose
@@ -40,6 +41,7 @@ class GalleryFinger:
     template : MCCTemplate of those minutiae.
     seconds : wall-clock seconds of ``general_unwrapping`` (local depth + generic view) and
         ``feature_extraction`` (generic minutiae and template).
+    cpu_seconds : the same in CPU seconds (time.process_time).
     """
 
     cloud: PointCloud
@@ -48,11 +50,12 @@ class GalleryFinger:
     extraction: ExtractionResult
     template: MCCTemplate
     seconds: dict = field(default_factory=dict)
+    cpu_seconds: dict = field(default_factory=dict)
 
 
 def prepare_gallery(cloud: PointCloud, *, depth: LocalDepth | None = None, frame: str = "cloud",
-                    ppi: float = DEFAULT_PPI,
-                    extractor: MinutiaeExtractor | None = None) -> GalleryFinger:
+                    ppi: float = DEFAULT_PPI, extractor: MinutiaeExtractor | None = None,
+                    depth_seconds: tuple[float, float] = (0.0, 0.0)) -> GalleryFinger:
     """Local depth, generic unwrapping and generic minutiae of a 3D finger.
 
     Parameters
@@ -62,6 +65,8 @@ def prepare_gallery(cloud: PointCloud, *, depth: LocalDepth | None = None, frame
     frame : generic frame, "cloud" or "principal" (core.views.GENERIC_FRAMES).
     ppi : resolution of every image, pixels per inch.
     extractor : minutiae extractor (default: fpstation's).
+    depth_seconds : (wall, CPU) seconds already spent on ``depth`` when it is given (counted in
+        the general unwrapping's time).
 
     Raises
     ------
@@ -70,19 +75,26 @@ def prepare_gallery(cloud: PointCloud, *, depth: LocalDepth | None = None, frame
     """
     if not isinstance(cloud, PointCloud):
         cloud = PointCloud(np.asarray(cloud, float))
+    with single_threaded_blas():
+        return _prepare(cloud, depth, frame, ppi, extractor, depth_seconds)
+
+
+def _prepare(cloud, depth, frame, ppi, extractor, depth_seconds) -> GalleryFinger:
+    """The body of :func:`prepare_gallery`."""
     ex = extractor or get_extractor("fpstation", keep_maps=False)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter() - depth_seconds[0], time.process_time() - depth_seconds[1]
     ld = depth if depth is not None else local_depth(cloud)
     generic = generic_view(cloud, frame=frame, depth=ld, ppi=ppi)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     res = ex.extract(generic.unwrapped.image)
     if not res.minutiae:
         raise PipelineError(f"the generic unwrapped image of the 3D finger has no minutiae "
                             f"({res.reason}); check the cloud's resolution and coverage")
     tpl = build_template(res.minutiae, ppi)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     return GalleryFinger(cloud, ld, generic, res, tpl,
-                         {"general_unwrapping": t1 - t0, "feature_extraction": t2 - t1})
+                         {"general_unwrapping": t1 - t0, "feature_extraction": t2 - t1},
+                         {"general_unwrapping": c1 - c0, "feature_extraction": c2 - c1})
 
 
 def lift(rendering: Rendering, xy_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
