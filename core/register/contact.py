@@ -39,6 +39,7 @@ class ContactParams:
     pose_tol_mm : 2D error within which a 2D-3D pair supports a pose (RANSAC and refit), mm.
     align_tol_px : error within which a matched minutia pair supports the 2D alignment, pixels.
     min_impression_minutiae : an impression with fewer minutiae is "not registered".
+    min_ridge_area_mm2 : below this ridge area such an impression is called too small.
     min_pose_inliers : fewer pairs agreeing on a pose end the registration ("not registered").
     min_inliers : the final 2D alignment needs at least this many inliers to be accepted.
     min_inlier_fraction : ... and at least this fraction of the matched pairs.
@@ -47,6 +48,8 @@ class ContactParams:
     near_contact_depth_mm : part of the cloud kept at a pose (see core.register.gallery).
     crop_margin_px : the impression's region is grown by this much before cropping.
     boundary_points : points sampled along the impression's contact boundary (pose term).
+    boundary_term : use the contact-boundary term in the pose refit (False: the paper's
+        objective alone, for comparison).
     boundary_inset_px : the boundary is taken this far inside the region.
     loose_tol_px : pairs within this of a rigid fit feed the deformation fields.
     seed : seed of the RANSAC sampler (results are deterministic).
@@ -55,6 +58,7 @@ class ContactParams:
     pose_tol_mm: float = 0.5
     align_tol_px: float = 10.0
     min_impression_minutiae: int = 8
+    min_ridge_area_mm2: float = 25.0
     min_pose_inliers: int = 6
     min_inliers: int = 10
     min_inlier_fraction: float = 0.4
@@ -63,6 +67,7 @@ class ContactParams:
     near_contact_depth_mm: float = 3.5
     crop_margin_px: int = 8
     boundary_points: int = 80
+    boundary_term: bool = True
     boundary_inset_px: int = 2
     loose_tol_px: float = 20.0
     seed: int = 0
@@ -186,6 +191,27 @@ class _Timer:
             self._name = None
 
 
+#: Ridge texture: a pixel shows ridges where the grey level's local standard deviation (over
+#: :data:`TEXTURE_WINDOW_PX`) is at least this many grey levels (a platen's noise is 2-10).
+TEXTURE_STD = 12.0
+TEXTURE_WINDOW_PX = 15
+
+
+def ridge_area_mm2(pixels: np.ndarray, ppi: float = 500.0) -> float:
+    """Area of the ridge-textured part of an image (mm^2): pixels whose neighbourhood has a
+    grey-level spread of at least :data:`TEXTURE_STD`, the mask eroded by half the window (the
+    window reaches that far past the texture's edge)."""
+    img = np.asarray(pixels, np.float32)
+    if img.ndim != 2:
+        raise InputError(f"a frame is a grey (H, W) image, got shape {img.shape}")
+    k = (TEXTURE_WINDOW_PX, TEXTURE_WINDOW_PX)
+    mean = cv2.blur(img, k)
+    var = cv2.blur(img * img, k) - mean * mean
+    mask = cv2.erode((var >= TEXTURE_STD ** 2).astype(np.uint8), np.ones(k, np.uint8),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return float(np.count_nonzero(mask) * (25.4 / ppi) ** 2)
+
+
 def contact_boundary(mask: np.ndarray, n_points: int, inset_px: int, margin_px: int = 4) -> np.ndarray:
     """Points (col, row) along the outer boundary of a contact region, ``inset_px`` inside it,
     evenly spaced; points within ``margin_px`` of the image border (where the image, not the
@@ -267,7 +293,8 @@ def estimate_pose(source: Rendering, src_px: np.ndarray, dst_px: np.ndarray,
     if first is None or first.n_inliers < params.min_pose_inliers:
         return first, float("nan"), int(ok.sum())
     inl = first.inliers
-    bnd = _boundary_in_3d(source, src_px[ok][inl], dst_px[ok][inl], boundary_px)
+    bnd = (_boundary_in_3d(source, src_px[ok][inl], dst_px[ok][inl], boundary_px)
+           if params.boundary_term else np.zeros((0, 3)))
     fits = []
     for start in (first.pose, _start_from_boundary(first.pose, bnd)):
         fit = refine_pose(p3[inl], q2[inl], start, params.pose_tol_mm, boundary=bnd)
@@ -374,7 +401,14 @@ def _register(gallery, impression, params, extractor, impression_extraction,
                                    cpu_seconds=time.process_time() - clock.cpu0, **fields)
 
     if n_imp < params.min_impression_minutiae:
-        why = res.reason or "too small, blank or unreadable"
+        area = ridge_area_mm2(impression.pixels, ppi)
+        if area == 0.0:
+            why = "no ridges: the frame is blank or unreadable"
+        elif area < params.min_ridge_area_mm2:
+            why = (f"the impression is too small to match ({area:.0f} mm^2 of ridges, at least "
+                   f"{params.min_ridge_area_mm2:g} mm^2)")
+        else:
+            why = res.reason or "too few ridge endings and bifurcations were found"
         return finish(False, _not_registered(
             f"the impression has {n_imp} minutiae (at least {params.min_impression_minutiae} "
             f"needed): {why}"))

@@ -6,18 +6,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from core.errors import InputError
 from core.image import FingerImage, ImageModality
-from core.register.contact import DEFAULT_PARAMS, ContactParams, ContactRegistration, register_contact
+from core.register.contact import (DEFAULT_PARAMS, ContactParams, ContactRegistration,
+                                   register_contact, ridge_area_mm2)
 from core.register.gallery import GalleryFinger
 
-#: Ridge texture: a pixel is in contact where the grey level's local standard deviation (over
-#: :data:`TEXTURE_WINDOW_PX`) is at least this many grey levels (a platen's noise is 2-10).
-TEXTURE_STD = 12.0
-TEXTURE_WINDOW_PX = 15
 #: A frame has contact when its area is at least this (mm^2) ...
 MIN_AREA_MM2 = 30.0
 #: ... and at least this fraction of the sequence's largest.
@@ -41,14 +37,8 @@ class FrameChoice:
 
 
 def contact_area_mm2(frame: np.ndarray, ppi: float = 500.0) -> float:
-    """Area of the ridge-textured part of one frame (mm^2)."""
-    img = np.asarray(frame, np.float32)
-    if img.ndim != 2:
-        raise InputError(f"a frame is a grey (H, W) image, got shape {img.shape}")
-    k = (TEXTURE_WINDOW_PX, TEXTURE_WINDOW_PX)
-    mean = cv2.blur(img, k)
-    var = cv2.blur(img * img, k) - mean * mean
-    return float(np.count_nonzero(var >= TEXTURE_STD ** 2) * (25.4 / ppi) ** 2)
+    """Contact area of one frame, mm^2 (its ridge area, :func:`core.register.contact.ridge_area_mm2`)."""
+    return ridge_area_mm2(frame, ppi)
 
 
 def choose_frames(frames, n: int = 8, ppi: float = 500.0, *, min_area_mm2: float = MIN_AREA_MM2,

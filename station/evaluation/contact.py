@@ -19,7 +19,8 @@ from core.minutiae import build_template, get_extractor
 from core.minutiae.metrics import eer
 from core.pointcloud import PointCloud
 from core.pose import Pose
-from core.register.contact import STAGES, ContactRegistration, as_contact_print, register_contact
+from core.register.contact import (STAGES, ContactParams, ContactRegistration, as_contact_print,
+                                   register_contact)
 from core.register.gallery import GalleryFinger, prepare_gallery
 from core.register.pose_gallery import best_pose_score, build_pose_gallery, contact_poses
 from core.register.rolling import choose_frames
@@ -48,6 +49,9 @@ def add_arguments(parser) -> None:
                         help="scanner grid pitch, mm (default: the full profile's, 0.033)")
     parser.add_argument("--pose-gallery", type=int, default=9,
                         help="poses of the pose-conditioned gallery (default 9, rolls -60..60)")
+    parser.add_argument("--no-boundary-term", action="store_true",
+                        help="estimate the pose with the paper's objective alone (no contact-"
+                             "boundary term), for comparison")
     parser.add_argument("--save-images", type=Path, default=None,
                         help="write impressions, generic and pose-aware images (PNG) and "
                              "index.json there (for benchmarks/contact_peer.py)")
@@ -158,6 +162,7 @@ def run(args, progress) -> dict:
                           "use --cloud truth-fused"}
     t_start = time.perf_counter()
     ex = get_extractor("fpstation", keep_maps=True)
+    params = ContactParams(boundary_term=not getattr(args, "no_boundary_term", False))
     cases: list[Case] = []
     queries = []                   # (case index, frame, FingerImage, extraction, template)
     for seed, kind in phantom_cases(args, progress):
@@ -174,8 +179,8 @@ def run(args, progress) -> dict:
     genuine, failures, save = [], [], []
     for ci, frame, img, res, tpl in queries:
         case = cases[ci]
-        reg = register_contact(case.gallery, img, extractor=ex, impression_extraction=res,
-                               impression_template=tpl)
+        # the genuine registration extracts the impression itself, so that its time counts
+        reg = register_contact(case.gallery, img, params=params, extractor=ex)
         true_rot = case.sequence.poses[frame].rotation @ case.to_cloud.rotation.T
         err = rotation_error_deg(reg.pose.rotation, true_rot) if reg.registered else float("nan")
         genuine.append((ci, frame, reg, err))
@@ -190,8 +195,8 @@ def run(args, progress) -> dict:
         for cj, other in enumerate(cases):
             if cj == ci:
                 continue
-            impostor.append((ci, cj, register_contact(other.gallery, img, extractor=ex,
-                                                      impression_extraction=res,
+            impostor.append((ci, cj, register_contact(other.gallery, img, params=params,
+                                                      extractor=ex, impression_extraction=res,
                                                       impression_template=tpl)))
     progress(f"pose-conditioned gallery ({args.pose_gallery} poses per finger)")
     poses = contact_poses(n_roll=args.pose_gallery)
@@ -247,6 +252,7 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
     imp_reg = [r for _, _, r in impostor if r.registered]
     return {
         "cloud": args.cloud, "contact_model": args.contact_model, "realistic": bool(args.realistic),
+        "boundary_term": not getattr(args, "no_boundary_term", False),
         "fingers": len(cases), "pairs": len(regs), "registered": len(ok),
         "improved_fraction": float(np.mean(gen_p > gen_g)) if len(regs) else float("nan"),
         "improved_fraction_registered": float(np.mean([r.score_pose_aware > r.score_generic for r in ok]))
