@@ -64,7 +64,7 @@ class ContactParams:
     min_inlier_fraction: float = 0.4
     max_rms_px: float = 6.0
     max_rounds: int = 3
-    near_contact_depth_mm: float = 3.5
+    near_contact_depth_mm: float = 3.0
     crop_margin_px: int = 8
     boundary_points: int = 80
     boundary_term: bool = True
@@ -122,7 +122,6 @@ class ContactRegistration:
     image : FingerImage (UNWRAPPED_3D, bright ridges) of the pose-aware image in the impression's
         frame, cropped to its region; ``position_map`` in the cloud frame. None unless registered.
     alignment : Rigid2D pose-aware unwrapped image -> impression (None unless registered).
-    rendering : the pose-aware Rendering (uncropped) of the best round, or None.
     score_generic : matcher score of the generic unwrapped image against the impression.
     score_pose_aware : matcher score of ``image`` against the impression (NaN unless registered).
     deformation_generic, deformation_pose_aware : DeformationField of each image.
@@ -146,7 +145,6 @@ class ContactRegistration:
     rounds: tuple
     image: FingerImage | None
     alignment: Rigid2D | None
-    rendering: Rendering | None
     score_generic: float
     score_pose_aware: float
     deformation_generic: DeformationField
@@ -385,7 +383,7 @@ def _register(gallery, impression, params, extractor, impression_extraction,
     empty = empty_field(25.4 / ppi)
     base = dict(pose=None, inliers=0, matched=0, residual_px=float("nan"), pose_inliers=0,
                 pose_residual_px=float("nan"), generic_inliers=0, rounds=(), image=None,
-                alignment=None, rendering=None, score_generic=0.0, score_pose_aware=float("nan"),
+                alignment=None, score_generic=0.0, score_pose_aware=float("nan"),
                 deformation_generic=empty, deformation_pose_aware=empty,
                 impression_minutiae=n_imp, impression_quality=float(res.quality))
 
@@ -474,7 +472,7 @@ def _register(gallery, impression, params, extractor, impression_extraction,
         return finish(False, _not_registered(why))
     _, rendering, align, fit, p_src, p_dst = best
     base.update(pose=fit.pose, pose_inliers=fit.n_inliers,
-                pose_residual_px=fit.residual_mm / (25.4 / ppi), rendering=rendering)
+                pose_residual_px=fit.residual_mm / (25.4 / ppi))
     n_in = 0 if align is None else align.n_inliers
     frac = n_in / max(len(p_src), 1)
     base.update(inliers=n_in, matched=len(p_src),

@@ -23,7 +23,7 @@ from core.visualize import LocalDepth, local_depth, visualize
 #: Points farther than this behind the front-most point (along the view axis) are left out of a
 #: view at a contact pose: a finger presses 0.3-2.5 mm into the platen, and the unwrapped image
 #: needs a margin around the contact region for the final alignment.
-NEAR_CONTACT_DEPTH_MM = 3.5
+NEAR_CONTACT_DEPTH_MM = 3.0
 #: The front-most point is this percentile of the heights (one stray point does not move it).
 FRONT_PERCENTILE = 99.95
 

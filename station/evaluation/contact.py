@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -60,6 +60,26 @@ def add_arguments(parser) -> None:
 # ---------------------------------------------------------------------------- phantoms
 
 @dataclass(frozen=True, eq=False)
+class ChosenFrames:
+    """What the evaluation keeps of a rolling sequence: the chosen frames and the truth of
+    every frame (the whole sequence is 80 frames of 640 x 640 and masks: 70 MB a finger).
+
+    Attributes
+    ----------
+    frames, masks, uw_maps : dict frame index -> (H, W) image, contact mask, (H, W, 2) skin map.
+    poses : tuple of every frame's Pose (finger -> platen); roll_deg : (F,) degrees.
+    ppi : resolution.
+    """
+
+    frames: dict
+    masks: dict
+    uw_maps: dict
+    poses: tuple
+    roll_deg: np.ndarray
+    ppi: float
+
+
+@dataclass(frozen=True, eq=False)
 class Case:
     """One phantom finger of the evaluation.
 
@@ -68,7 +88,7 @@ class Case:
     seed, kind : the phantom.
     gallery : GalleryFinger of its 3D cloud.
     to_cloud : Pose finger frame -> cloud frame (identity for truth-fused).
-    sequence : its ContactSequence.
+    sequence : ChosenFrames of its rolling sequence.
     frames : (8,) chosen frame indices.
     """
 
@@ -76,8 +96,34 @@ class Case:
     kind: FingerKind
     gallery: GalleryFinger
     to_cloud: Pose
-    sequence: object
+    sequence: ChosenFrames
     frames: np.ndarray
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The figures the evaluation keeps of one registration (the registration itself, with its
+    images, is dropped: 3000 impostor registrations would not fit in memory)."""
+
+    registered: bool
+    reason: str | None
+    score_generic: float
+    score_pose_aware: float
+    inliers: int
+    pose_inliers: int
+    residual_px: float
+    rounds: int
+    deformation_generic: float
+    deformation_pose_aware: float
+    stage_seconds: dict
+    stage_cpu_seconds: dict
+
+    @classmethod
+    def of(cls, reg: ContactRegistration) -> "Outcome":
+        return cls(reg.registered, reg.reason, reg.score_generic, reg.score_pose_aware,
+                   reg.inliers, reg.pose_inliers, reg.residual_px, len(reg.rounds),
+                   reg.deformation_generic.mean_mm, reg.deformation_pose_aware.mean_mm,
+                   dict(reg.stage_seconds), dict(reg.stage_cpu_seconds))
 
 
 def gallery_cloud(scans, mode: str) -> tuple[PointCloud, LocalDepth, Pose, tuple[float, float]]:
@@ -122,11 +168,15 @@ def build_case(seed: int, kind: FingerKind, args) -> Case:
     cond = realistic_conditions(rngs["contact-conditions"]) if args.realistic else None
     n_frames = sim.FULL.contact_frames if args.frames is None else int(args.frames)
     seq = simulate_rolling(surface, rngs["contact"], n_frames=n_frames, conditions=cond,
-                           contact_model=args.contact_model)
+                           contact_model=args.contact_model, keep_all_uw=True)
     cloud, depth, to_cloud, spent = gallery_cloud(scans, args.cloud)
     gallery = prepare_gallery(cloud, depth=depth, depth_seconds=spent)
-    choice = choose_frames(seq.frames, 8, seq.ppi)
-    return Case(int(seed), kind, gallery, to_cloud, seq, choice.indices)
+    chosen = choose_frames(seq.frames, 8, seq.ppi).indices
+    keep = [int(i) for i in chosen]
+    frames = ChosenFrames({i: seq.frames[i] for i in keep}, {i: seq.masks[i] for i in keep},
+                          {i: seq.uw_maps[i] for i in keep if i in seq.uw_maps}, seq.poses,
+                          seq.roll_deg, seq.ppi)
+    return Case(int(seed), kind, gallery, to_cloud, frames, chosen)
 
 
 def _fused_available() -> bool:
@@ -149,7 +199,7 @@ def _pct(values, q) -> float:
     return float(np.percentile(v, q)) if len(v) else float("nan")
 
 
-def pose_aware_score(reg: ContactRegistration) -> float:
+def pose_aware_score(reg) -> float:
     """The score a deployment would use: the pose-aware one when registered, else the
     generic one (the station falls back to the generic image)."""
     return reg.score_pose_aware if reg.registered else reg.score_generic
@@ -171,7 +221,9 @@ def run(args, progress) -> dict:
         for i in case.frames:
             img = FingerImage(case.sequence.frames[int(i)], ppi=case.sequence.ppi,
                               modality=ImageModality.CONTACT)
-            res = ex.extract(img)
+            # the registration needs the minutiae and the mask only: drop the other maps
+            res = replace(ex.extract(img), orientation=None, coherence=None, enhanced=None,
+                          skeleton=None)
             tpl = build_template(res.minutiae, img.ppi) if res.minutiae else None
             queries.append((len(cases) - 1, int(i), img, res, tpl))
     progress(f"{len(cases)} fingers, {len(queries)} impressions; registering genuine pairs")
@@ -183,21 +235,22 @@ def run(args, progress) -> dict:
         reg = register_contact(case.gallery, img, params=params, extractor=ex)
         true_rot = case.sequence.poses[frame].rotation @ case.to_cloud.rotation.T
         err = rotation_error_deg(reg.pose.rotation, true_rot) if reg.registered else float("nan")
-        genuine.append((ci, frame, reg, err))
+        genuine.append((ci, frame, Outcome.of(reg), err))
         if not reg.registered:
             failures.append({"seed": case.seed, "kind": case.kind.value, "frame": frame,
                              "roll_deg": float(case.sequence.roll_deg[frame]), "reason": reg.reason})
         if args.save_images is not None:
             save.append(_save(args.save_images, case, frame, img, reg))
-    progress("impostors")
     impostor = []
-    for ci, frame, img, res, tpl in queries:
+    for k, (ci, frame, img, res, tpl) in enumerate(queries):
+        if k % 20 == 0:
+            progress(f"impostors: impression {k + 1} of {len(queries)}")
         for cj, other in enumerate(cases):
             if cj == ci:
                 continue
-            impostor.append((ci, cj, register_contact(other.gallery, img, params=params,
-                                                      extractor=ex, impression_extraction=res,
-                                                      impression_template=tpl)))
+            impostor.append((ci, cj, Outcome.of(register_contact(
+                other.gallery, img, params=params, extractor=ex, impression_extraction=res,
+                impression_template=tpl))))
     progress(f"pose-conditioned gallery ({args.pose_gallery} poses per finger)")
     poses = contact_poses(n_roll=args.pose_gallery)
     views = [build_pose_gallery(c.gallery, [Pose(p.rotation @ c.to_cloud.rotation.T) for p in poses])
@@ -242,6 +295,8 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
     imp_g = np.array([r.score_generic for _, _, r in impostor])
     imp_p = np.array([pose_aware_score(r) for _, _, r in impostor])
     ok = [r for r in regs if r.registered]
+    if not regs:
+        return {"pairs": 0, "reason": "no impressions"}
     gain = gen_p - gen_g
     stages = {s: _median([r.stage_seconds[s] for r in regs if r.registered]) for s in STAGES}
     stages["general_unwrapping"] = _median([c.gallery.seconds["general_unwrapping"] for c in cases])
@@ -265,8 +320,8 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
         "pose_gallery_poses": int(args.pose_gallery),
         "pose_err_deg_median": _median([g[3] for g in genuine]),
         "pose_err_deg_p90": _pct([g[3] for g in genuine], 90),
-        "deformation_mm_generic_median": _median([r.deformation_generic.mean_mm for r in ok]),
-        "deformation_mm_pose_aware_median": _median([r.deformation_pose_aware.mean_mm for r in ok]),
+        "deformation_mm_generic_median": _median([r.deformation_generic for r in ok]),
+        "deformation_mm_pose_aware_median": _median([r.deformation_pose_aware for r in ok]),
         "failures": len(failures), "failure_reasons": failures,
         "stage_seconds": stages,
         "seconds_total_median": _median(total),
@@ -280,10 +335,11 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
             "genuine_inliers_p5": _pct([r.inliers for r in ok], 5),
             "impostor_inliers_max": int(max((r.inliers for _, _, r in impostor), default=0)),
             "impostor_pose_inliers_max": int(max((r.pose_inliers for _, _, r in impostor), default=0)),
+            "genuine_pose_inliers_min": int(min((r.pose_inliers for r in ok), default=0)),
             "genuine_rms_px_max": float(max((r.residual_px for r in ok), default=float("nan"))),
             "impostor_reasons": _reason_counts([r for _, _, r in impostor]),
         },
-        "rounds_median": _median([len(r.rounds) for r in ok]),
+        "rounds_median": _median([r.rounds for r in ok]),
         "evaluation_seconds": time.perf_counter() - t_start,
     }
 
