@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 from scipy.interpolate import RBFInterpolator
+from scipy.spatial.transform import Rotation
 
 from core.errors import InputError, PipelineError
 from core.image import FingerImage, ImageModality
@@ -263,8 +264,6 @@ def _start_from_boundary(start: Pose, boundary: np.ndarray) -> Pose:
     s, cth = np.linalg.norm(axis), n[2]
     if s < 1e-9:
         return start
-    from scipy.spatial.transform import Rotation
-
     fix = Rotation.from_rotvec(axis / s * np.arctan2(s, cth)).as_matrix()
     return Pose(fix @ start.rotation, start.translation, start.scale)
 
@@ -369,6 +368,101 @@ def register_contact(gallery: GalleryFinger, impression: FingerImage, *,
                          impression_template)
 
 
+def _impression_shortfall(impression: FingerImage, res: ExtractionResult,
+                          params: ContactParams) -> str:
+    """Why an impression with too few minutiae has them: blank, too small, or the extractor's
+    reason."""
+    n = len(res.minutiae)
+    area = ridge_area_mm2(impression.pixels, impression.ppi)
+    if area == 0.0:
+        why = "no ridges: the frame is blank or unreadable"
+    elif area < params.min_ridge_area_mm2:
+        why = (f"the impression is too small to match ({area:.0f} mm^2 of ridges, at least "
+               f"{params.min_ridge_area_mm2:g} mm^2)")
+    else:
+        why = res.reason or "too few ridge endings and bifurcations were found"
+    return (f"the impression has {n} minutiae (at least {params.min_impression_minutiae} "
+            f"needed): {why}")
+
+
+@dataclass(frozen=True, eq=False)
+class _Round:
+    """What one round leaves for the next one and for the final image."""
+
+    summary: RoundResult
+    rendering: Rendering | None = None
+    alignment: Rigid2D | None = None
+    fit: PoseFit | None = None
+    src: np.ndarray | None = None           # matched minutiae, pose-aware image
+    dst: np.ndarray | None = None           # ... and impression
+
+    @property
+    def inliers(self) -> int:
+        return 0 if self.alignment is None else self.alignment.n_inliers
+
+
+def _one_round(gallery: GalleryFinger, source: Rendering, src: np.ndarray, dst: np.ndarray,
+               boundary: np.ndarray, tpl_imp: MCCTemplate, impression: FingerImage,
+               params: ContactParams, ex: MinutiaeExtractor, rng: np.random.Generator,
+               clock: _Timer) -> _Round:
+    """Pose from the pairs (source image, impression), re-unwrap at it, match and align."""
+    ppi = impression.ppi
+    clock.start("pose_estimation")
+    fit, brms, n_lifted = estimate_pose(source, src, dst, boundary, ppi, impression.shape,
+                                        params, rng)
+    if fit is None or fit.n_inliers < params.min_pose_inliers:
+        got = 0 if fit is None else fit.n_inliers
+        return _Round(RoundResult(n_lifted, got, None, float("nan"), float("nan")))
+    summary = RoundResult(n_lifted, fit.n_inliers, fit.pose, fit.residual_mm / (25.4 / ppi), brms)
+    clock.start("rigid_transformation")
+    try:
+        moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm)
+        clock.start("pose_aware_unwrapping")
+        rendering = unwrap_moved(moved, ppi)
+    except PipelineError:
+        return _Round(summary, fit=fit)
+    clock.start("alignment_cropping")
+    pa = ex.extract(rendering.unwrapped.image)
+    if len(pa.minutiae) < 3:
+        return _Round(summary, rendering, fit=fit)
+    _, p_src, p_dst = _matched(build_template(pa.minutiae, ppi), tpl_imp)
+    align = fit_rigid(p_src, p_dst, params.align_tol_px)
+    summary = replace(summary, inliers=0 if align is None else align.n_inliers,
+                      matched=len(p_src), rms_px=float("nan") if align is None else align.rms_px)
+    return _Round(summary, rendering, align, fit, p_src, p_dst)
+
+
+def _acceptance(best: _Round, params: ContactParams) -> str | None:
+    """None when the best round's final alignment passes the test, else why not."""
+    n_in, matched = best.inliers, len(best.src)
+    if n_in < params.min_inliers:
+        return (f"{n_in} matched minutiae fit the final alignment (at least "
+                f"{params.min_inliers} needed)")
+    if n_in / max(matched, 1) < params.min_inlier_fraction:
+        return (f"only {n_in} of {matched} matched minutiae fit the final alignment "
+                f"(at least {params.min_inlier_fraction:.0%} needed)")
+    if best.alignment.rms_px > params.max_rms_px:
+        return (f"the final alignment leaves {best.alignment.rms_px:.1f} px RMS (at most "
+                f"{params.max_rms_px:g} px accepted)")
+    return None
+
+
+def _in_impression_frame(best: _Round, region: np.ndarray, shape: tuple[int, int],
+                         params: ContactParams, ppi: float) -> FingerImage:
+    """The best round's image and pixel-to-3D map warped into the impression's frame and
+    cropped to its region (grown by ``crop_margin_px``)."""
+    un = best.rendering.unwrapped.image
+    pix, msk = warp_to_frame(un.pixels, un.mask, best.alignment, shape)
+    msk &= crop_region(region, params.crop_margin_px)
+    pos_cloud = best.rendering.positions_in_cloud_frame(un.position_map)
+    pos = cv2.warpAffine(np.nan_to_num(pos_cloud, nan=0.0).astype(np.float32),
+                         best.alignment.matrix().astype(np.float32), (shape[1], shape[0]),
+                         flags=cv2.INTER_LINEAR)
+    pos[~msk] = np.nan
+    return FingerImage(np.where(msk, pix, 0).astype(np.uint8), ppi=ppi,
+                       modality=ImageModality.UNWRAPPED_3D, mask=msk, position_map=pos)
+
+
 def _register(gallery, impression, params, extractor, impression_extraction,
               impression_template) -> ContactRegistration:
     """The body of :func:`register_contact`."""
@@ -378,14 +472,13 @@ def _register(gallery, impression, params, extractor, impression_extraction,
     clock = _Timer()
     clock.start("feature_extraction")
     res = impression_extraction if impression_extraction is not None else ex.extract(impression)
-    n_imp = len(res.minutiae)
     region = res.mask if res.mask is not None else np.ones(impression.shape, bool)
     empty = empty_field(25.4 / ppi)
     base = dict(pose=None, inliers=0, matched=0, residual_px=float("nan"), pose_inliers=0,
                 pose_residual_px=float("nan"), generic_inliers=0, rounds=(), image=None,
                 alignment=None, score_generic=0.0, score_pose_aware=float("nan"),
                 deformation_generic=empty, deformation_pose_aware=empty,
-                impression_minutiae=n_imp, impression_quality=float(res.quality))
+                impression_minutiae=len(res.minutiae), impression_quality=float(res.quality))
 
     def finish(registered: bool, reason: str | None, **kw) -> ContactRegistration:
         clock.stop()
@@ -398,118 +491,55 @@ def _register(gallery, impression, params, extractor, impression_extraction,
         return ContactRegistration(registered, reason, stage_seconds=stage, stage_cpu_seconds=cpu,
                                    cpu_seconds=time.process_time() - clock.cpu0, **fields)
 
-    if n_imp < params.min_impression_minutiae:
-        area = ridge_area_mm2(impression.pixels, ppi)
-        if area == 0.0:
-            why = "no ridges: the frame is blank or unreadable"
-        elif area < params.min_ridge_area_mm2:
-            why = (f"the impression is too small to match ({area:.0f} mm^2 of ridges, at least "
-                   f"{params.min_ridge_area_mm2:g} mm^2)")
-        else:
-            why = res.reason or "too few ridge endings and bifurcations were found"
-        return finish(False, _not_registered(
-            f"the impression has {n_imp} minutiae (at least {params.min_impression_minutiae} "
-            f"needed): {why}"))
+    if len(res.minutiae) < params.min_impression_minutiae:
+        return finish(False, _not_registered(_impression_shortfall(impression, res, params)))
     tpl_imp = impression_template if impression_template is not None else build_template(res.minutiae, ppi)
-    score_g, g_src, g_dst = _matched(gallery.template, tpl_imp)
-    base["score_generic"] = score_g
+    base["score_generic"], g_src, g_dst = _matched(gallery.template, tpl_imp)
     boundary = contact_boundary(region, params.boundary_points, params.boundary_inset_px)
-
     clock.start("alignment_cropping")
     g_fit = fit_rigid(g_src, g_dst, params.align_tol_px)
-    base["generic_inliers"] = prev_inliers = 0 if g_fit is None else g_fit.n_inliers
+    base["generic_inliers"] = prev = 0 if g_fit is None else g_fit.n_inliers
 
     rounds: list[RoundResult] = []
-    best = None                      # (round index, rendering, Rigid2D, fit, src, dst)
+    best: _Round | None = None
     source, src, dst = gallery.generic, g_src, g_dst
-    for _ in range(params.max_rounds):
-        clock.start("pose_estimation")
-        fit, brms, n_lifted = estimate_pose(source, src, dst, boundary, ppi, impression.shape, params, rng)
-        if fit is None or fit.n_inliers < params.min_pose_inliers:
-            got = 0 if fit is None else fit.n_inliers
-            rounds.append(RoundResult(n_lifted, got, None, float("nan"), float("nan")))
+    for _ in range(params.max_rounds):           # while the inliers grow
+        rnd = _one_round(gallery, source, src, dst, boundary, tpl_imp, impression, params, ex,
+                         rng, clock)
+        rounds.append(rnd.summary)
+        if rnd.alignment is None and rnd.src is None:
+            break                                # no pose, or nothing to match at it
+        if best is None or rnd.inliers > best.inliers:
+            best = rnd
+        if rnd.inliers <= prev:
             break
-        pitch = 25.4 / ppi
-        rr = RoundResult(n_lifted, fit.n_inliers, fit.pose, fit.residual_mm / pitch, brms)
-        clock.start("rigid_transformation")
-        try:
-            moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm)
-            clock.start("pose_aware_unwrapping")
-            rendering = unwrap_moved(moved, ppi)
-        except PipelineError as exc:
-            rounds.append(rr)
-            base["reason_detail"] = str(exc)
-            break
-        clock.start("alignment_cropping")
-        pa = ex.extract(rendering.unwrapped.image)
-        if len(pa.minutiae) < 3:
-            rounds.append(rr)
-            break
-        tpl_pa = build_template(pa.minutiae, ppi)
-        _, p_src, p_dst = _matched(tpl_pa, tpl_imp)
-        align = fit_rigid(p_src, p_dst, params.align_tol_px)
-        n_in = 0 if align is None else align.n_inliers
-        rr = replace(rr, inliers=n_in, matched=len(p_src),
-                     rms_px=float("nan") if align is None else align.rms_px)
-        rounds.append(rr)
-        if best is None or n_in > best[2].n_inliers:
-            best = (len(rounds) - 1, rendering, align, fit, p_src, p_dst)
-        if n_in <= prev_inliers:
-            break
-        prev_inliers = n_in
-        source, src, dst = rendering, p_src, p_dst
+        prev = rnd.inliers
+        source, src, dst = rnd.rendering, rnd.src, rnd.dst
 
     clock.start("alignment_cropping")
     base["rounds"] = tuple(rounds)
-    base.pop("reason_detail", None)
     if best is None:
-        r0 = rounds[0] if rounds else None
-        if r0 is not None and r0.pose is None:
+        r0 = rounds[0]
+        if r0.pose is None:
             why = (f"{r0.pose_inliers} of the {len(g_src)} matched minutiae agree on a pose "
                    f"(at least {params.min_pose_inliers} needed)")
         else:
-            why = "the 3D finger could not be unwrapped at the estimated pose"
+            why = "the 3D finger could not be unwrapped and matched at the estimated pose"
         return finish(False, _not_registered(why))
-    _, rendering, align, fit, p_src, p_dst = best
-    base.update(pose=fit.pose, pose_inliers=fit.n_inliers,
-                pose_residual_px=fit.residual_mm / (25.4 / ppi))
-    n_in = 0 if align is None else align.n_inliers
-    frac = n_in / max(len(p_src), 1)
-    base.update(inliers=n_in, matched=len(p_src),
-                residual_px=float("nan") if align is None else align.rms_px)
-    failed = []
-    if n_in < params.min_inliers:
-        failed.append(f"{n_in} matched minutiae fit the final alignment (at least "
-                      f"{params.min_inliers} needed)")
-    elif frac < params.min_inlier_fraction:
-        failed.append(f"only {n_in} of {len(p_src)} matched minutiae fit the final alignment "
-                      f"(at least {params.min_inlier_fraction:.0%} needed)")
-    elif align.rms_px > params.max_rms_px:
-        failed.append(f"the final alignment leaves {align.rms_px:.1f} px RMS (at most "
-                      f"{params.max_rms_px:g} px accepted)")
+    base.update(pose=best.fit.pose, pose_inliers=best.fit.n_inliers,
+                pose_residual_px=best.fit.residual_mm / (25.4 / ppi), inliers=best.inliers,
+                matched=len(best.src),
+                residual_px=float("nan") if best.alignment is None else best.alignment.rms_px)
+    failed = _acceptance(best, params)
     if failed:
-        return finish(False, _not_registered(failed[0]))
-
-    shape = impression.shape
-    un = rendering.unwrapped.image
-    pix, msk = warp_to_frame(un.pixels, un.mask, align, shape)
-    crop = crop_region(region, params.crop_margin_px)
-    msk &= crop
-    m = align.matrix().astype(np.float32)
-    pos_cloud = rendering.positions_in_cloud_frame(un.position_map)
-    pos = cv2.warpAffine(np.nan_to_num(pos_cloud, nan=0.0).astype(np.float32), m,
-                         (shape[1], shape[0]), flags=cv2.INTER_LINEAR)
-    pos[~msk] = np.nan
-    image = FingerImage(np.where(msk, pix, 0).astype(np.uint8), ppi=ppi,
-                        modality=ImageModality.UNWRAPPED_3D, mask=msk, position_map=pos)
+        return finish(False, _not_registered(failed))
+    image = _in_impression_frame(best, region, impression.shape, params, ppi)
     clock.start("scoring")
     fin = ex.extract(image)
-    score_pa = 0.0
-    field_pa = empty
+    score_pa, field_pa = 0.0, empty
     if fin.minutiae:
-        tpl_fin = build_template(fin.minutiae, ppi)
-        score_pa, f_src, f_dst = _matched(tpl_fin, tpl_imp)
+        score_pa, f_src, f_dst = _matched(build_template(fin.minutiae, ppi), tpl_imp)
         field_pa = _loose_field(f_src, f_dst, region, ppi, params.loose_tol_px)
     field_g = _loose_field(g_src, g_dst, region, ppi, params.loose_tol_px)
-    return finish(True, None, image=image, alignment=align, score_pose_aware=score_pa,
+    return finish(True, None, image=image, alignment=best.alignment, score_pose_aware=score_pa,
                   deformation_generic=field_g, deformation_pose_aware=field_pa)

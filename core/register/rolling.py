@@ -10,8 +10,7 @@ import numpy as np
 
 from core.errors import InputError
 from core.image import FingerImage, ImageModality
-from core.register.contact import (DEFAULT_PARAMS, ContactParams, ContactRegistration,
-                                   register_contact, ridge_area_mm2)
+from core.register.contact import DEFAULT_PARAMS, ContactParams, register_contact, ridge_area_mm2
 from core.register.gallery import GalleryFinger
 
 #: A frame has contact when its area is at least this (mm^2) ...
