@@ -153,7 +153,7 @@ def test_stage_computes_and_stores_one_result_per_frame(cases, database, tmp_pat
 
     from db.importer import import_session
     from db.models import Artifact, CaptureRecord, Finger, Result
-    from station.stages import contact as stage
+    from station.stages import contact_registration as stage
 
     case = cases[0]
     inputs = _Inputs(case, case.frames[[1, 6]])
@@ -185,7 +185,7 @@ def test_stage_computes_and_stores_one_result_per_frame(cases, database, tmp_pat
 
 def test_stage_declines_without_a_roll(cases):
     from core.errors import FpstationError
-    from station.stages import contact as stage
+    from station.stages import contact_registration as stage
 
     inputs = _Inputs(cases[0], [])
     with pytest.raises(FpstationError, match="not registered: the contact roll was skipped"):
@@ -224,3 +224,15 @@ def test_evaluation_says_fused_is_not_available_until_fusion_exists():
         pytest.skip("core.fusion exists")
     fig = ev.run(SimpleNamespace(cloud="fused"), lambda message: None)
     assert fig["available"] is False and "not available" in fig["reason"]
+
+
+def test_impostor_fingers_are_the_others_or_the_next_k_cyclically():
+    from station.evaluation.contact import impostor_fingers
+
+    assert impostor_fingers(2, 5, None) == [0, 1, 3, 4]
+    assert impostor_fingers(2, 5, 9) == [0, 1, 3, 4]
+    assert impostor_fingers(3, 5, 3) == [4, 0, 1]
+    # every finger is offered to as an impostor equally often, never to itself
+    offered = [cj for ci in range(7) for cj in impostor_fingers(ci, 7, 3)]
+    assert all(cj != ci for ci in range(7) for cj in impostor_fingers(ci, 7, 3))
+    assert sorted(set(offered.count(c) for c in range(7))) == [3]

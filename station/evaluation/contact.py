@@ -52,6 +52,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-boundary-term", action="store_true",
                         help="estimate the pose with the paper's objective alone (no contact-"
                              "boundary term), for comparison")
+    parser.add_argument("--impostors", type=int, default=None,
+                        help="other fingers each impression is offered to as an impostor "
+                             "(default: all; K takes the K fingers after its own, cyclically)")
     parser.add_argument("--save-images", type=Path, default=None,
                         help="write impressions, generic and pose-aware images (PNG) and "
                              "index.json there (for benchmarks/contact_peer.py)")
@@ -199,6 +202,14 @@ def _pct(values, q) -> float:
     return float(np.percentile(v, q)) if len(v) else float("nan")
 
 
+def impostor_fingers(ci: int, n: int, k: int | None) -> list[int]:
+    """The fingers an impression of finger ``ci`` is offered to as an impostor: all others, or
+    the ``k`` that follow it cyclically (every finger is then offered to as often)."""
+    if k is None or k >= n - 1:
+        return [cj for cj in range(n) if cj != ci]
+    return [(ci + 1 + j) % n for j in range(max(0, int(k)))]
+
+
 def pose_aware_score(reg) -> float:
     """The score a deployment would use: the pose-aware one when registered, else the
     generic one (the station falls back to the generic image)."""
@@ -242,14 +253,13 @@ def run(args, progress) -> dict:
         if args.save_images is not None:
             save.append(_save(args.save_images, case, frame, img, reg))
     impostor = []
+    n_imp = getattr(args, "impostors", None)
     for k, (ci, frame, img, res, tpl) in enumerate(queries):
         if k % 20 == 0:
             progress(f"impostors: impression {k + 1} of {len(queries)}")
-        for cj, other in enumerate(cases):
-            if cj == ci:
-                continue
+        for cj in impostor_fingers(ci, len(cases), n_imp):
             impostor.append((ci, cj, Outcome.of(register_contact(
-                other.gallery, img, params=params, extractor=ex, impression_extraction=res,
+                cases[cj].gallery, img, params=params, extractor=ex, impression_extraction=res,
                 impression_template=tpl))))
     progress(f"pose-conditioned gallery ({args.pose_gallery} poses per finger)")
     poses = contact_poses(n_roll=args.pose_gallery)
@@ -257,13 +267,13 @@ def run(args, progress) -> dict:
              for c in cases]
     pg_gen, pg_imp = [], []
     for ci, frame, img, res, tpl in queries:
+        others = impostor_fingers(ci, len(cases), n_imp)
         if tpl is None:
             pg_gen.append(0.0)
-            pg_imp.extend([0.0] * (len(cases) - 1))
+            pg_imp.extend([0.0] * len(others))
             continue
-        for cj in range(len(cases)):
-            s, _ = best_pose_score(views[cj], tpl)
-            (pg_gen if cj == ci else pg_imp).append(s)
+        pg_gen.append(best_pose_score(views[ci], tpl)[0])
+        pg_imp.extend(best_pose_score(views[cj], tpl)[0] for cj in others)
 
     if args.save_images is not None:
         (args.save_images / "index.json").write_text(json.dumps({"pairs": save}, indent=1))
@@ -330,6 +340,7 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
         "stage_cpu_seconds": {s: _median([r.stage_cpu_seconds[s] for r in ok]) for s in STAGES},
         "cpu_seconds_total_median": _median([sum(r.stage_cpu_seconds[s] for s in STAGES) for r in ok]),
         "impostor_queries": len(impostor), "impostor_registered": len(imp_reg),
+        "impostors_per_impression": len(impostor) // max(1, len(regs)),
         "acceptance": {
             "genuine_inliers_min": int(min((r.inliers for r in ok), default=0)),
             "genuine_inliers_p5": _pct([r.inliers for r in ok], 5),
