@@ -96,7 +96,7 @@ class ExtractionParams:
 
 CONTACT = ExtractionParams()
 UNWRAPPED_3D = replace(CONTACT, ridges_dark=False, use_image_mask=True, border=5.0)
-CONTACTLESS = replace(CONTACT, seg_threshold=0.2, min_coherence=0.2)
+CONTACTLESS = replace(CONTACT, use_image_mask=True, seg_threshold=0.2, min_coherence=0.2)
 
 PARAMS_BY_MODALITY: dict[ImageModality, ExtractionParams] = {
     ImageModality.CONTACT: CONTACT,
