@@ -20,6 +20,7 @@ from core.minutiae.match import match
 from core.minutiae.photo import PreprocessedPhoto, normalise_contrast, preprocess_photo
 from core.register import camera as cam
 from core.register.bridge import BridgedImage, bridge_photo, surface_to_photo
+from core.register.coarse import align_flow, pseudo_pairs
 from core.register.dense import DenseConstraints, dense_constraints
 from core.register.finger3d import Reference3D
 
@@ -56,10 +57,16 @@ class RegistrationParams:
     dense_rounds : rounds of dense ridge alignment after the minutiae (0: minutiae only, the
         paper's method).
     dense_sigma_periods : the error (ridge periods) given to a dense constraint of correlation 1.
-    focal_search : focal lengths (times the minutiae's) tried before the dense rounds
-        (constrained models; empty: none).
+    coarse_rounds : most rounds of each coarse dense level.
+    flow_fallback : when minutiae give no camera, start one from the ridge flow
+        (:mod:`core.register.coarse`).
     min_ridge_correlation : the median block correlation of the bridged photo with the 3D
         image's ridges an accepted camera reaches (dense rounds only).
+    min_ridge_agreement : the fraction of the photo's ridge blocks that line up with the 3D
+        image's (shift below 0.15 ridge periods) for an accepted camera (dense rounds only).
+    min_flow_score : the flow-field correlation a flow-started camera needs.
+    typical_focal : focal length (times the long side) a flow-started camera holds until its
+        ridges are aligned (phone main cameras: 0.7-0.9, 2x lenses 1.5-2).
     seed : of RANSAC's generator (results are deterministic).
     """
 
@@ -80,10 +87,13 @@ class RegistrationParams:
     min_facing: float = 0.9
     min_spread: float = 0.3
     dense_rounds: int = 2
-    focal_search: tuple[float, ...] = ()
     coarse_rounds: int = 5
+    flow_fallback: bool = True
     dense_sigma_periods: float = 0.08
     min_ridge_correlation: float = 0.3
+    min_ridge_agreement: float = 0.6
+    min_flow_score: float = 0.4
+    typical_focal: float = 1.1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -269,6 +279,7 @@ def _reason(checks: dict) -> str | None:
         "facing_camera": lambda v, lim: f"implausible camera: only {100 * v:.0f} % of the matched minutiae face it",
         "spread": lambda v, lim: f"the matched minutiae cluster in {100 * v:.0f} % of the finger (at least {100 * lim:.0f} %)",
         "ridge_correlation": lambda v, lim: f"the photo's ridges do not line up with the 3D finger's: correlation {v:.2f} (at least {lim:g})",
+        "ridge_agreement": lambda v, lim: f"the photo's ridges line up with the 3D finger's in {100 * v:.0f} % of the finger (at least {100 * lim:.0f} %)",
     }
     for name, (value, limit, ok) in checks.items():
         if not ok:
@@ -312,61 +323,85 @@ def _agreement(dc, reference: Reference3D) -> int:
     return int(np.sum(np.abs(dc.shift_px) < 0.15 * reference.period_px))
 
 
-def _dense_refine(camera: cam.Camera, grey: np.ndarray, pre: PreprocessedPhoto, reference: Reference3D,
-                  pairs: np.ndarray, uv: np.ndarray, angle: np.ndarray, size, period: float,
-                  params: RegistrationParams) -> tuple[cam.Camera, dict]:
-    """Rounds of dense ridge alignment (core.register.dense) and weighted E_g refinement of the
-    camera on dense constraints and minutia pairs together.
+#: Dense levels (block px, step px, largest shift in ridge periods): large blocks hold curved
+#: ridges and minutiae, so their correlation peak is unique over more than a ridge period and
+#: pulls in a camera that far off; small blocks then measure the shifts precisely.
+COARSE_LEVELS = ((64, 24, 1.2),)
+FLOW_LEVELS = ((96, 32, 2.0), (64, 24, 1.2))
+FINE_LEVEL = (32, 16, 0.5)
 
-    A focal length fitted to minutiae alone is uncertain (near-planar points: focal length and
-    distance trade off), so for the constrained models the first round compares the camera
-    with cameras refitted at 0.6 and 1.6 times its focal length, keeping the one whose photo
-    lines up with the most 3D ridge blocks. Returns the camera and figures of the last round.
+
+def _dense_refine(camera: cam.Camera, grey: np.ndarray, pre: PreprocessedPhoto, reference: Reference3D,
+                  m_uv: np.ndarray, m_angle: np.ndarray, m_xyz: np.ndarray, size, period: float,
+                  params: RegistrationParams, levels=COARSE_LEVELS) -> tuple[cam.Camera, dict]:
+    """Dense ridge alignment (core.register.dense) and weighted E_g refinement of the camera on
+    dense constraints and minutia pairs together, coarse levels then the fine one.
+
+    Each level repeats (at most ``params.coarse_rounds`` times; ``params.dense_rounds`` for
+    the fine level) until the camera moves the dense points by less than 0.05 ridge periods.
+    Returns the camera and the figures of the last measurement.
     """
-    m_uv, m_xyz = uv[pairs[:, 0]], reference.points[pairs[:, 1]]
-    m_w = minutia_weights(angle[pairs[:, 0]], period)
+    m_w = minutia_weights(m_angle, period)
     model = params.model
-    for _ in range(params.coarse_rounds):
-        # large blocks hold curved ridges and minutiae: their correlation peak is unique over
-        # more than a ridge period, which pulls a camera that is up to a period off
-        dc = _dense_measure(camera, grey, pre, reference, size, block=64, step=24, max_shift_periods=1.2)
-        if len(dc) < 20:
-            break
-        sigma = 2.0 * params.dense_sigma_periods * period / np.clip(dc.ncc, 0.3, 1.0)
-        d_w = np.einsum("ni,nj->nij", dc.normal_uv, dc.normal_uv) / sigma[:, None, None]
-        camera = cam.refine_weighted(camera, np.vstack([m_xyz, dc.xyz]), np.vstack([m_uv, dc.uv]),
-                                     np.concatenate([m_w, d_w]), size, model, focal=params.focal_px,
-                                     loss="soft_l1", f_scale=2.0, focal_range=params.focal_range)
+    schedule = [(lv, params.coarse_rounds, 2.0) for lv in levels] + [(FINE_LEVEL, params.dense_rounds, 1.0)]
+    dc = None
+    for (block, step, shift), rounds, widen in schedule:
+        for _ in range(rounds):
+            dc = _dense_measure(camera, grey, pre, reference, size, block=block, step=step,
+                                max_shift_periods=shift)
+            if len(dc) < 20:
+                break
+            sigma = widen * params.dense_sigma_periods * period / np.clip(dc.ncc, 0.3, 1.0)
+            d_w = np.einsum("ni,nj->nij", dc.normal_uv, dc.normal_uv) / sigma[:, None, None]
+            before, _ = camera.project(dc.xyz)
+            camera = cam.refine_weighted(camera, np.vstack([m_xyz, dc.xyz]), np.vstack([m_uv, dc.uv]),
+                                         np.concatenate([m_w, d_w]), size, model, focal=params.focal_px,
+                                         loss="soft_l1", f_scale=2.0, focal_range=params.focal_range)
+            after, _ = camera.project(dc.xyz)
+            if np.median(np.linalg.norm(after - before, axis=1)) < 0.05 * period:
+                break
     dc = _dense_measure(camera, grey, pre, reference, size)
-    if model in ("constrained", "constrained-radial") and params.focal_search:
-        f0 = float(np.sqrt(camera.focal_px[0] * camera.focal_px[1]))
-        best = (_agreement(dc, reference), camera, dc)
-        lo, hi = params.focal_range[0] * max(size), params.focal_range[1] * max(size)
-        for k in params.focal_search:
-            fc = float(np.clip(f0 * k, lo, hi))
-            try:
-                cand = cam.refine_constrained(camera.P, m_uv, m_xyz, size, focal=fc)
-            except InputError:
-                continue
-            dcc = _dense_measure(cand, grey, pre, reference, size)
-            if _agreement(dcc, reference) > best[0]:
-                best = (_agreement(dcc, reference), cand, dcc)
-        _, camera, dc = best
-    info = {}
-    for k in range(params.dense_rounds):
-        info = {"dense_constraints": len(dc), "dense_agreeing": _agreement(dc, reference),
-                "dense_ncc_median": float(np.median(dc.ncc)) if len(dc) else float("nan")}
-        if len(dc) < 20:
-            break
-        sigma = params.dense_sigma_periods * period / np.clip(dc.ncc, 0.3, 1.0)
-        d_w = np.einsum("ni,nj->nij", dc.normal_uv, dc.normal_uv) / sigma[:, None, None]
-        camera = cam.refine_weighted(camera, np.vstack([m_xyz, dc.xyz]), np.vstack([m_uv, dc.uv]),
-                                     np.concatenate([m_w, d_w]), size, model, focal=params.focal_px,
-                                     loss="soft_l1", f_scale=2.0, focal_range=params.focal_range)
-        dc = _dense_measure(camera, grey, pre, reference, size)
     info = {"dense_constraints": len(dc), "dense_agreeing": _agreement(dc, reference),
             "dense_ncc_median": float(np.median(dc.ncc)) if len(dc) else float("nan")}
     return camera, info
+
+
+def _flow_camera(pre: PreprocessedPhoto, reference: Reference3D, size, period: float,
+                 params: RegistrationParams) -> tuple[cam.Camera | None, str]:
+    """A starting camera from the ridge flow alone (:mod:`core.register.coarse`): the best 2D
+    similarity of the flow fields gives pseudo 2D-3D pairs (good to one or two ridge periods),
+    to which the DLT and then the model are fitted robustly."""
+    al = align_flow(pre, reference)
+    if al is None or al.score < params.min_flow_score:
+        score = 0.0 if al is None else al.score
+        return None, f"the ridge flow matches the 3D finger nowhere (correlation {score:.2f}, at least {params.min_flow_score:g})"
+    uvp, xyzp = pseudo_pairs(al, pre, reference)
+    if len(uvp) < 20:
+        return None, f"the ridge flow overlaps the 3D finger in {len(uvp)} places only"
+    # pseudo pairs are good to a ridge period or two and do not fix the focal length: hold it at
+    # a typical phone's until the ridges themselves are aligned
+    focal = params.focal_px or params.typical_focal * max(size)
+    try:
+        P = cam.dlt(uvp, xyzp)
+        start = cam.refine_constrained(P, uvp, xyzp, size, focal=focal)
+        w = np.repeat(np.eye(2)[None] / period, len(uvp), axis=0)
+        camera = cam.refine_weighted(start, xyzp, uvp, w, size, "pnp", focal=focal, loss="soft_l1",
+                                     f_scale=2.0, focal_range=params.focal_range)
+    except InputError as exc:
+        return None, f"no camera fits the ridge flow: {exc}"
+    return camera, ""
+
+
+def _bridged_ridges(camera: cam.Camera, grey: np.ndarray, pre: PreprocessedPhoto, reference: Reference3D, size):
+    """The photo resampled through ``camera`` onto the unwrapped 3D image: (ridges, visible, col, row)."""
+    col, row, visible = surface_to_photo(reference, camera, size)
+    c = np.clip(np.rint(np.nan_to_num(col)).astype(np.int64), 0, size[0] - 1)
+    r = np.clip(np.rint(np.nan_to_num(row)).astype(np.int64), 0, size[1] - 1)
+    visible &= pre.finger_mask[r, c]
+    sampled = cv2.remap(grey, np.where(visible, col, -10).astype(np.float32),
+                        np.where(visible, row, -10).astype(np.float32), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return normalise_contrast(sampled, visible, reference.period_px), visible, col, row
 
 
 def _robust_fit(model: str, start: cam.Camera, uv: np.ndarray, angle: np.ndarray, xyz: np.ndarray,
@@ -486,38 +521,55 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
     photo_m = m.copy()
     if len(m):
         photo_m[:, :2] = pre.to_photo(m[:, :2])
-    if len(m) < cam.MIN_DLT_PAIRS:
-        return fail(f"too few minutiae: {len(m)} in the photo" + (f" ({res.reason})" if res.reason else ""),
-                    photo_m=photo_m, period=period)
     uv, angle = photo_m[:, :2], photo_m[:, 2]
     t1 = time.perf_counter()
-    pairs0 = match(build_template(m, ppi=pre.image.ppi), reference.template).pairs
+    pairs0 = np.zeros((0, 2), np.intp)
+    if len(m) >= cam.MIN_DLT_PAIRS:
+        pairs0 = match(build_template(m, ppi=pre.image.ppi), reference.template).pairs
     timings["match"] = time.perf_counter() - t1
     n0 = len(pairs0)
-    if n0 < cam.MIN_DLT_PAIRS:
-        return fail(f"too few minutiae: {n0} pairs", photo_m=photo_m, initial=n0, period=period)
     t1 = time.perf_counter()
     rng = np.random.default_rng(params.seed)
-    current, pairs, rounds = _initial_camera(uv, angle, reference, pairs0, size, period, params, rng)
-    if current is None:
-        timings["camera"] = time.perf_counter() - t1
-        return fail(pairs, photo_m=photo_m, initial=n0, rounds=rounds, period=period)
-    thr = params.inlier_periods * period
-    try:
-        camera = _robust_fit(params.model, current, uv[pairs[:, 0]], angle[pairs[:, 0]],
-                             reference.points[pairs[:, 1]], size, period, params)
-    except InputError as exc:
-        timings["camera"] = time.perf_counter() - t1
-        return fail(f"implausible camera: {exc}", photo_m=photo_m, initial=n0, rounds=rounds, period=period)
+    camera, pairs, rounds, why = None, np.zeros((0, 2), np.intp), [], None
+    if len(m) < cam.MIN_DLT_PAIRS:
+        why = f"too few minutiae: {len(m)} in the photo" + (f" ({res.reason})" if res.reason else "")
+    elif n0 < cam.MIN_DLT_PAIRS:
+        why = f"too few minutiae: {n0} pairs"
+    else:
+        current, got, rounds = _initial_camera(uv, angle, reference, pairs0, size, period, params, rng)
+        if current is None:
+            why = got
+        else:
+            try:
+                camera = _robust_fit(params.model, current, uv[got[:, 0]], angle[got[:, 0]],
+                                     reference.points[got[:, 1]], size, period, params)
+                pairs = got
+            except InputError as exc:
+                why = f"implausible camera: {exc}"
     timings["camera"] = time.perf_counter() - t1
+    start = "minutiae"
+    levels = COARSE_LEVELS
+    if camera is None and params.flow_fallback and params.dense_rounds > 0:
+        t1 = time.perf_counter()
+        camera, flow_why = _flow_camera(pre, reference, size, period, params)
+        timings["flow"] = time.perf_counter() - t1
+        if camera is None:
+            why = f"{why}; {flow_why}"
+        else:
+            start, levels = "flow", FLOW_LEVELS
+    if camera is None:
+        return fail(why, photo_m=photo_m, initial=n0, rounds=rounds, period=period)
+    thr = params.inlier_periods * period
     dense_info: dict = {}
     if params.dense_rounds > 0:
         t1 = time.perf_counter()
         grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
         if pre.scale < 1.0:
             grey = cv2.GaussianBlur(grey, (0, 0), 0.5 / pre.scale)
-        camera, dense_info = _dense_refine(camera, grey, pre, reference, pairs, uv, angle, size, period, params)
+        camera, dense_info = _dense_refine(camera, grey, pre, reference, uv[pairs[:, 0]], angle[pairs[:, 0]],
+                                           reference.points[pairs[:, 1]], size, period, params, levels)
         timings["dense"] = time.perf_counter() - t1
+    dense_info["start"] = start
     # the final minutia inliers of the final camera
     t1 = time.perf_counter()
     gp = guided_pairs(camera, reference, uv, angle, size, params.guided_periods[1] * period,
@@ -536,6 +588,10 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
         ncc = dense_info.get("dense_ncc_median", float("nan"))
         ncc = float(ncc) if np.isfinite(ncc) else 0.0
         checks["ridge_correlation"] = (ncc, params.min_ridge_correlation, bool(ncc >= params.min_ridge_correlation))
+        n_d = dense_info.get("dense_constraints", 0)
+        agree = dense_info.get("dense_agreeing", 0) / n_d if n_d else 0.0
+        checks["ridge_agreement"] = (float(agree), params.min_ridge_agreement,
+                                     bool(agree >= params.min_ridge_agreement))
     reason = _reason(checks)
     timings["checks"] = time.perf_counter() - t1
     bridged = None
