@@ -26,10 +26,16 @@ MAX_PHOTO_PERIOD_PX = 60.0
 COARSE_SIDE = 400
 #: Short side (pixels) of the image ridge texture is looked for on.
 TEXTURE_SIDE = 600
-#: A pixel is saturated when a channel reaches this value.
+#: A pixel is saturated when all its channels reach this value.
 SATURATED = 250
 #: More than this fraction of saturated finger pixels: over-exposed.
 MAX_SATURATED_FRACTION = 0.5
+#: No usable finger and more than this fraction of the photo saturated white: over-exposed (a
+#: white finger shows no texture to be found by).
+MIN_SATURATED_SCENE = 0.1
+#: A textured region whose ridge directions agree more than this (mean resultant length of
+#: the doubled angles) is stripes, not a finger (fingers: 0.3-0.8 on the phantoms).
+MAX_PARALLEL = 0.92
 #: Smallest finger area in the 500 ppi image (pixels): about 6 x 8 mm.
 MIN_FINGER_AREA_PX = 12000
 
@@ -49,12 +55,13 @@ class PreprocessedPhoto:
     period_px : ridge period measured in the photo (pixels), NaN when unknown.
     scale_method : "period" (the photo's ridge period against ``target_period_px``), "size" (the
         finger's width against its known width) or "typical" (a typical 0.47 mm period).
-    saturated_fraction : fraction of the finger's pixels with a saturated channel.
+    saturated_fraction : fraction of the finger's pixels saturated in every channel.
     polarity : "bright" when the photo's ridges were taken as brighter than its valleys.
     reason : None, or why the photo cannot be used ("no finger found ...").
     timings : seconds per step.
     channel_weights : (3,) float32 weights of R, G, B giving the ridge channel
         (:func:`ridge_channel_weights`); ``rgb @ channel_weights`` is the grey a bridge resamples.
+    highlights : (H, W) bool saturated highlights in the photo's pixels (:func:`highlight_mask`).
     """
 
     image: FingerImage | None
@@ -68,6 +75,14 @@ class PreprocessedPhoto:
     reason: str | None = None
     timings: dict = field(default_factory=dict)
     channel_weights: np.ndarray = field(default_factory=lambda: np.array([0.299, 0.587, 0.114], np.float32))
+    highlights: np.ndarray | None = None
+
+    @property
+    def photo_valid(self) -> np.ndarray:
+        """(H, W) bool: the finger without its highlights, photo pixels."""
+        if self.highlights is None:
+            return self.finger_mask
+        return self.finger_mask & ~self.highlights
 
     def to_photo(self, xy: np.ndarray) -> np.ndarray:
         """(N, 2) pixels of ``image`` -> (N, 2) photo pixels (col, row)."""
@@ -85,7 +100,7 @@ def _grey(rgb: np.ndarray) -> np.ndarray:
 
 
 def ridge_texture(grey: np.ndarray, block: int = 64, step: int = 16,
-                  periods: tuple[float, float] = (3.5, 15.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  periods: tuple[float, float] = (3.5, 15.0), with_orientation: bool = False):
     """Where an image holds ridge-like texture, from the radial power spectrum of blocks.
 
     The radial power density of a natural image falls about as 1/f^2 (edges, lines, shading,
@@ -107,11 +122,13 @@ def ridge_texture(grey: np.ndarray, block: int = 64, step: int = 16,
     score : (h, w) float32 in [0, 1].
     period : (h, w) float32 peak period (pixels).
     centres : (h, w, 2) int (col, row) block centres.
+    orientation : (h, w) complex, unit doubled-angle direction of the peak (``with_orientation``).
     """
     h, w = grey.shape
     if h < block or w < block:
         z = np.zeros((0, 0), np.float32)
-        return z, z, np.zeros((0, 0, 2), int)
+        out = (z, z, np.zeros((0, 0, 2), int))
+        return out + (np.zeros((0, 0), complex),) if with_orientation else out
     win = np.lib.stride_tricks.sliding_window_view(grey, (block, block))[::step, ::step]
     ny, nx = win.shape[:2]
     blocks = win.reshape(-1, block, block)
@@ -153,8 +170,16 @@ def ridge_texture(grey: np.ndarray, block: int = 64, step: int = 16,
     cy = np.arange(ny) * step + block // 2
     cx = np.arange(nx) * step + block // 2
     cc, rr = np.meshgrid(cx, cy)
+    if not with_orientation:
+        return (score.reshape(ny, nx).astype(np.float32), per.reshape(ny, nx).astype(np.float32),
+                np.stack([cc, rr], axis=-1))
+    # the peak's direction: power-weighted doubled angle over the ring within a bin of the peak
+    ring = np.abs(r_bin.ravel()[None, :] - peak[:, None]) <= 1                       # (blocks, cells)
+    ang = np.exp(2j * np.arctan2(np.broadcast_to(fy, r_bin.shape), np.broadcast_to(fx, r_bin.shape))).ravel()
+    z = (power.reshape(len(blocks), -1) * ring) @ ang
+    z = z / np.maximum(np.abs(z), 1e-12)
     return (score.reshape(ny, nx).astype(np.float32), per.reshape(ny, nx).astype(np.float32),
-            np.stack([cc, rr], axis=-1))
+            np.stack([cc, rr], axis=-1), z.reshape(ny, nx))
 
 
 def _colour_clusters(lab: np.ndarray, k: int, rng_seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -195,7 +220,8 @@ def segment_finger(rgb: np.ndarray, *, coarse_side: int = COARSE_SIDE,
     """The finger in a photo, against any background.
 
     1. Ridge texture on a reduced image (:func:`ridge_texture`): the largest group of blocks
-       with a clear spectral peak is the seed; its median period is the finger's.
+       with a clear spectral peak is the seed; its median period is the finger's. A seed whose
+       ridges all run one way (:data:`MAX_PARALLEL`) is stripes, not a finger.
     2. The finger's core: blocks with some texture (score >= 0.6 ``min_strength``) at that
        period (within 30 %), closed over gaps of one or two blocks (creases, highlights) and
        joined to the seed.
@@ -223,12 +249,17 @@ def segment_finger(rgb: np.ndarray, *, coarse_side: int = COARSE_SIDE,
     mw, mh = max(1, int(round(w / g))), max(1, int(round(h / g)))
     mid = cv2.resize(_grey(rgb), (mw, mh), interpolation=cv2.INTER_AREA)
     block, step = 64, 32
-    score, per, _ = ridge_texture(mid, block=block, step=step,
-                                  periods=(max(3.0, MIN_PHOTO_PERIOD_PX / g), 16.0))
+    score, per, _, orient = ridge_texture(mid, block=block, step=step,
+                                          periods=(max(3.0, MIN_PHOTO_PERIOD_PX / g), 16.0),
+                                          with_orientation=True)
     if score.size == 0:
         return empty
     seed = _largest(score >= min_strength)
     if seed.sum() < 6:
+        return empty
+    # ridges curve over a finger (loops, whorls, arches); stripes of cloth, blinds or a keyboard
+    # keep one direction: a seed whose directions all agree is not a finger
+    if np.abs(np.mean(orient[seed])) > MAX_PARALLEL:
         return empty
     p0 = float(np.median(per[seed]))
     agree = (score >= 0.6 * min_strength) & (np.abs(per / p0 - 1.0) < 0.3)
@@ -248,7 +279,7 @@ def segment_finger(rgb: np.ndarray, *, coarse_side: int = COARSE_SIDE,
     reach = max(2, int(round(0.35 * np.sqrt(core.sum()))))
     band = cv2.distanceTransform((~core).astype(np.uint8), cv2.DIST_L2, 3) <= reach
     lab = cv2.cvtColor(small, cv2.COLOR_RGB2LAB).astype(np.float32).reshape(-1, 3)
-    unsat = (_max_channel(small) < SATURATED).ravel()
+    unsat = (_min_channel(small) < SATURATED).ravel()
     fg, bg = core.ravel() & unsat, ~band.ravel()
     finger = core
     if fg.sum() >= 40 and bg.sum() >= 60:
@@ -267,15 +298,16 @@ def segment_finger(rgb: np.ndarray, *, coarse_side: int = COARSE_SIDE,
 
 # ---------------------------------------------------------------------------------- enhancement
 
-def _max_channel(rgb: np.ndarray) -> np.ndarray:
+def _min_channel(rgb: np.ndarray) -> np.ndarray:
     r, g, b = cv2.split(rgb)
-    return cv2.max(cv2.max(r, g), b)
+    return cv2.min(cv2.min(r, g), b)
 
 
 def highlight_mask(rgb: np.ndarray, grow_px: int = 3) -> np.ndarray:
-    """Saturated pixels (any channel >= :data:`SATURATED`), grown by ``grow_px``: specular
-    highlights, where the photo shows no ridges."""
-    sat = (_max_channel(rgb) >= SATURATED).astype(np.uint8)
+    """Saturated pixels (every channel >= :data:`SATURATED`: white specular highlights, where the
+    photo shows no ridges), grown by ``grow_px``. Bright skin often clips its red channel
+    alone; the green and blue channels still carry the ridges there."""
+    sat = (_min_channel(rgb) >= SATURATED).astype(np.uint8)
     if grow_px > 0 and sat.any():
         sat = cv2.dilate(sat, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1,) * 2))
     return sat > 0
@@ -431,10 +463,11 @@ def preprocess_photo(rgb: np.ndarray, *, target_period_px: float | None = None,
     t["segment"] = time.perf_counter() - t0
     area = int(mask.sum())
     sat_fraction = float(sat_all[mask].mean()) if area else float(sat_all.mean())
+    overexposed = (f"over-exposed: {100 * sat_all.mean():.0f} % of the photo is saturated white; "
+                   "lower the exposure or the light")
     if area == 0:
-        if sat_all.mean() > MAX_SATURATED_FRACTION:
-            return reject(f"over-exposed: {100 * sat_all.mean():.0f} % of the photo is saturated; "
-                          "lower the exposure or the light", sat=float(sat_all.mean()))
+        if sat_all.mean() > MIN_SATURATED_SCENE:
+            return reject(overexposed, sat=float(sat_all.mean()))
         return reject("no finger found in the photo: no region with ridge texture (an empty or "
                       "unfocused scene, or ridges too fine to resolve)")
     if sat_fraction > MAX_SATURATED_FRACTION:
@@ -465,7 +498,9 @@ def preprocess_photo(rgb: np.ndarray, *, target_period_px: float | None = None,
                       f"{MIN_PHOTO_PERIOD_PX:g} are needed; come closer or use a higher resolution",
                       mask, period, sat_fraction)
     t1 = time.perf_counter()
+    highlights_full = np.zeros((h, w), bool)
     highlights = highlight_mask(crop)
+    highlights_full[y0:y1, x0:x1] = highlights
     valid = cmask & ~highlights
     # channel weights on a half-size crop (the band-pass is linear: weigh first, filter after)
     half = cv2.resize(crop, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
@@ -489,10 +524,13 @@ def preprocess_photo(rgb: np.ndarray, *, target_period_px: float | None = None,
     pixels[fmask & ~smask] = 128
     t["enhance"] = time.perf_counter() - t1
     if int(smask.sum()) < MIN_FINGER_AREA_PX * (ppi / DEFAULT_PPI) ** 2:
+        if sat_all.mean() > MIN_SATURATED_SCENE:
+            return reject(overexposed, mask, period, float(sat_all.mean()))
         return reject(f"the finger is too small in the photo: {int(smask.sum())} usable pixels at "
                       f"{ppi:g} ppi (about {MIN_FINGER_AREA_PX} are needed); come closer",
                       mask, period, sat_fraction)
     image = FingerImage(pixels, ppi=ppi, modality=ImageModality.CONTACTLESS, mask=smask)
     t["total"] = time.perf_counter() - t0
     return PreprocessedPhoto(image, mask, float(scale), np.array([x0, y0], float), float(period),
-                             method, sat_fraction, "bright" if ridges_bright else "dark", None, t, weights)
+                             method, sat_fraction, "bright" if ridges_bright else "dark", None, t, weights,
+                             highlights_full)

@@ -343,7 +343,7 @@ def decompose(P: np.ndarray) -> Camera:
         raise InputError("a camera matrix is a finite 3x4 array")
     H = P[:, :3]
     det = np.linalg.det(H)
-    if not np.isfinite(det) or abs(det) < 1e-12 * np.linalg.norm(H) ** 3:
+    if not np.isfinite(det) or abs(det) <= 1e-12 * np.linalg.norm(H) ** 3 or not np.any(P[2, :3]):
         raise InputError("the camera's left 3x3 block is singular: not a finite camera")
     P = P * np.sign(det) / np.linalg.norm(P[2, :3])
     K, R = scipy.linalg.rq(P[:, :3])

@@ -305,7 +305,7 @@ def _dense_measure(camera: cam.Camera, grey: np.ndarray, pre: PreprocessedPhoto,
     col, row, visible = surface_to_photo(reference, camera, size)
     c = np.clip(np.rint(np.nan_to_num(col)).astype(np.int64), 0, size[0] - 1)
     r = np.clip(np.rint(np.nan_to_num(row)).astype(np.int64), 0, size[1] - 1)
-    visible &= pre.finger_mask[r, c]
+    visible &= pre.photo_valid[r, c]
     if visible.sum() < 2000:
         return dense_constraints(np.zeros(visible.shape, np.float32), np.zeros(visible.shape, bool),
                                  col, row, reference, 1)
@@ -390,18 +390,6 @@ def _flow_camera(pre: PreprocessedPhoto, reference: Reference3D, size, period: f
     except InputError as exc:
         return None, f"no camera fits the ridge flow: {exc}"
     return camera, ""
-
-
-def _bridged_ridges(camera: cam.Camera, grey: np.ndarray, pre: PreprocessedPhoto, reference: Reference3D, size):
-    """The photo resampled through ``camera`` onto the unwrapped 3D image: (ridges, visible, col, row)."""
-    col, row, visible = surface_to_photo(reference, camera, size)
-    c = np.clip(np.rint(np.nan_to_num(col)).astype(np.int64), 0, size[0] - 1)
-    r = np.clip(np.rint(np.nan_to_num(row)).astype(np.int64), 0, size[1] - 1)
-    visible &= pre.finger_mask[r, c]
-    sampled = cv2.remap(grey, np.where(visible, col, -10).astype(np.float32),
-                        np.where(visible, row, -10).astype(np.float32), cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return normalise_contrast(sampled, visible, reference.period_px), visible, col, row
 
 
 def _robust_fit(model: str, start: cam.Camera, uv: np.ndarray, angle: np.ndarray, xyz: np.ndarray,
@@ -598,7 +586,7 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
     if reason is None and bridge:
         t1 = time.perf_counter()
         grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
-        bridged = bridge_photo(grey, pre.finger_mask, reference, camera, photo_scale=pre.scale)
+        bridged = bridge_photo(grey, pre.photo_valid, reference, camera, photo_scale=pre.scale)
         timings["bridge"] = time.perf_counter() - t1
     timings["total"] = time.perf_counter() - t0
     return ContactlessRegistration(reason is None, reason, camera, params.model, int(len(pairs)), pairs,

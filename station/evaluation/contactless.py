@@ -148,7 +148,19 @@ def run(args, progress) -> dict:
                               "branch; use --cloud truth-fused"}
     params = RegistrationParams(model=args.model, dense_rounds=0 if args.no_dense else RegistrationParams.dense_rounds,
                                 flow_fallback=not args.no_dense)
-    fingers = []
+    fingers, photos, impostors = [], [], []
+    pending = None                     # the previous finger's photos, waiting to be impostors
+
+    def impostor_round(prev, other):
+        for ph in prev["photos"]:
+            reg = register_photo(ph.rgb, other["ref"], params=params, bridge=False)
+            impostors.append({"seed": prev["seed"], "against": other["seed"], "photo": ph.name,
+                              "registered": bool(reg.registered), "reason": reg.reason,
+                              "inliers": reg.inliers, "checks": _check_values(reg)})
+            progress(f"  impostor seed {prev['seed']} {ph.name} vs {other['seed']}: "
+                     f"{'REGISTERED' if reg.registered else 'not registered'} ({reg.reason})")
+
+    first = None
     for seed, kind in phantom_cases(args, progress):
         t0 = time.perf_counter()
         data = phantom_finger(seed, kind, profile=args.profile, hard=args.hard, cloud=args.cloud,
@@ -157,28 +169,27 @@ def run(args, progress) -> dict:
         t0, c0 = time.perf_counter(), time.process_time()
         ref = prepare_reference(data["cloud"])
         t_ref, c_ref = time.perf_counter() - t0, time.process_time() - c0
-        contact_t = []
-        for frame in data["contact"]:
-            contact_t.append(_template(FingerImage(frame, ppi=500.0, modality=ImageModality.CONTACT))[0])
-        fingers.append({"seed": seed, "kind": kind, "data": data, "ref": ref, "contact": contact_t,
-                        "sim_s": t_sim, "reference_s": t_ref, "reference_cpu_s": c_ref})
+        contact_t = [_template(FingerImage(frame, ppi=500.0, modality=ImageModality.CONTACT))[0]
+                     for frame in data["contact"]]
+        fg = {"seed": seed, "kind": kind, "ref": ref, "contact": contact_t, "sim_s": t_sim,
+              "reference_s": t_ref, "reference_cpu_s": c_ref}
         progress(f"  simulated in {t_sim:.1f} s, 3D reference in {t_ref:.1f} s "
                  f"({len(ref.minutiae)} minutiae with 3D points)")
-    photos = []
-    for i, fg in enumerate(fingers):
-        for ph in fg["data"]["photos"]:
-            photos.append(_register_one(fg, ph, params, register_photo, args, progress))
-    impostors = []
-    if not args.no_impostors and len(fingers) > 1:
-        for i, fg in enumerate(fingers):
-            other = fingers[(i + 1) % len(fingers)]
-            for ph in fg["data"]["photos"]:
-                reg = register_photo(ph.rgb, other["ref"], params=params, bridge=False)
-                impostors.append({"seed": fg["seed"], "against": other["seed"], "photo": ph.name,
-                                  "registered": bool(reg.registered), "reason": reg.reason,
-                                  "inliers": reg.inliers, "checks": _check_values(reg)})
-                progress(f"  impostor seed {fg['seed']} {ph.name} vs {other['seed']}: "
-                         f"{'REGISTERED' if reg.registered else 'not registered'} ({reg.reason})")
+        for ph in data["photos"]:
+            photos.append(_register_one(fg, ph, data["surface"], params, register_photo, args, progress))
+        here = {"seed": seed, "photos": data["photos"], "ref": ref}
+        if not args.no_impostors:
+            if pending is not None:
+                impostor_round(pending, here)
+            else:
+                first = here
+            pending = here
+        fingers.append(fg)
+        del data
+    if not args.no_impostors and pending is not None and first is not None and pending is not first:
+        impostor_round(pending, first)
+    for fg in fingers:
+        fg.pop("ref", None)
     out = _summary(photos, impostors, fingers, args)
     if not args.no_contact:
         out.update(_contact_figures(photos, fingers, match, eer, progress))
@@ -187,11 +198,19 @@ def run(args, progress) -> dict:
     return out
 
 
+class _Kept:
+    """What the contact comparisons need of a registration (its two images), not its arrays."""
+
+    def __init__(self, reg):
+        self.bridged = reg.bridged
+        self.raw = reg.preprocessed.image
+
+
 def _check_values(reg) -> dict:
     return {k: v for k, (v, _, _) in reg.checks.items()}
 
 
-def _register_one(fg, ph, params, register_photo, args, progress) -> dict:
+def _register_one(fg, ph, surface, params, register_photo, args, progress) -> dict:
     from core.register.contactless import RegistrationParams
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -200,9 +219,9 @@ def _register_one(fg, ph, params, register_photo, args, progress) -> dict:
     rec = {"seed": fg["seed"], "kind": fg["kind"].value, "photo": ph.name, "registered": bool(reg.registered),
            "reason": reg.reason, "inliers": reg.inliers, "seconds": wall, "cpu_seconds": cpu,
            "stage_seconds": dict(reg.timings), "start": reg.dense.get("start"),
-           "checks": _check_values(reg), "_reg": reg}
+           "checks": _check_values(reg), "_reg": _Kept(reg)}
     if reg.camera is not None:
-        rec.update(truth_errors(reg, ph, fg["data"]["surface"]))
+        rec.update(truth_errors(reg, ph, surface))
         rec["success"] = bool(reg.registered and rec["reproj_ridges"] <= 1.0)
     else:
         rec["success"] = False
@@ -212,7 +231,7 @@ def _register_one(fg, ph, params, register_photo, args, progress) -> dict:
                              bridge=False)
         rec["calibrated"] = {"registered": bool(cal.registered), "reason": cal.reason, "inliers": cal.inliers}
         if cal.camera is not None:
-            rec["calibrated"].update(truth_errors(cal, ph, fg["data"]["surface"]))
+            rec["calibrated"].update(truth_errors(cal, ph, surface))
     progress(f"  seed {fg['seed']} {ph.name}: {'registered' if reg.registered else 'NOT registered'}"
              f" ({reg.reason or f'{reg.inliers} inliers'})"
              + (f", true reprojection {rec['reproj_ridges']:.2f} ridges, focal {rec['focal_rel_err']:.3f}"
@@ -287,7 +306,7 @@ def _contact_figures(photos, fingers, match, eer, progress) -> dict:
         if not p["registered"] or reg.bridged is None:
             continue
         tb, nb = _template(reg.bridged.image)
-        tr, nr = _template(reg.preprocessed.image)
+        tr, nr = _template(reg.raw)
         p["bridged_minutiae"], p["raw_minutiae"] = nb, nr
         scores = {}
         for seed, f in by_seed.items():
