@@ -313,6 +313,47 @@ def highlight_mask(rgb: np.ndarray, grow_px: int = 3) -> np.ndarray:
     return sat > 0
 
 
+def crease_mask(grey: np.ndarray, valid: np.ndarray, period_px: float, *, threshold: float = 4.0,
+                min_length_periods: float = 6.0) -> np.ndarray:
+    """Skin creases: long dark lines that remain once the ridges are blurred away (Gaussian of
+    0.6 period leaves 0.1 % of a ridge's contrast). A pixel is on a line where the Hessian of
+    the blurred image (at one period) has one large positive eigenvalue, ``threshold`` times
+    its median over the finger, and a small other one (at most a third: round blotches of
+    skin tone have two); components shorter than ``min_length_periods`` are dropped; the rest
+    is grown by half a period. Creases cut ridges into false endings; they are left out like
+    highlights.
+
+    Parameters
+    ----------
+    grey : (H, W) float32 photo grey; valid : (H, W) bool finger pixels; period_px : ridge period.
+
+    Returns
+    -------
+    (H, W) bool.
+    """
+    if valid.sum() < 100:
+        return np.zeros(valid.shape, bool)
+    low = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), period_px)
+    gxx = cv2.Sobel(low, cv2.CV_32F, 2, 0, ksize=5)
+    gyy = cv2.Sobel(low, cv2.CV_32F, 0, 2, ksize=5)
+    gxy = cv2.Sobel(low, cv2.CV_32F, 1, 1, ksize=5)
+    tr, det = gxx + gyy, gxx * gyy - gxy * gxy
+    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0))
+    l1, l2 = tr / 2 + disc, tr / 2 - disc                    # l1 >= l2; a dark line: l1 >> |l2|
+    size = int(2 * round(1.5 * period_px) + 1)
+    inner = cv2.erode(valid.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))) > 0
+    ref = float(np.median(np.abs(l1[inner]))) if inner.sum() > 100 else float(np.median(np.abs(l1[valid])))
+    lines = (l1 > threshold * max(ref, 1e-6)) & (np.abs(l2) < l1 / 3) & inner
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(lines.astype(np.uint8), connectivity=8)
+    if n > 1:
+        diag = np.hypot(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT])
+        long_enough = np.zeros(n, bool)
+        long_enough[1:] = diag >= min_length_periods * period_px
+        lines = long_enough[lab]
+    grow = max(1, int(round(0.5 * period_px)))
+    return cv2.dilate(lines.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1,) * 2)) > 0
+
+
 def ridge_channel_weights(rgb: np.ndarray, mask: np.ndarray, period_px: float) -> np.ndarray:
     """(3,) weights of R, G, B for the grey image with the most ridge contrast: the first
     principal component of the band-passed channels over the finger (skin tones and lighting
@@ -500,6 +541,8 @@ def preprocess_photo(rgb: np.ndarray, *, target_period_px: float | None = None,
     t1 = time.perf_counter()
     highlights_full = np.zeros((h, w), bool)
     highlights = highlight_mask(crop)
+    photo_period_px = period if np.isfinite(period) else target / scale
+    highlights |= crease_mask(_grey(crop), cmask & ~highlights, photo_period_px)
     highlights_full[y0:y1, x0:x1] = highlights
     valid = cmask & ~highlights
     # channel weights on a half-size crop (the band-pass is linear: weigh first, filter after)

@@ -16,7 +16,7 @@ from scipy.optimize import linear_sum_assignment
 from core.errors import InputError
 from core.minutia import angle_difference, direction_from_vector, minutiae_to_array
 from core.minutiae import build_template, get_extractor
-from core.minutiae.match import match
+from core.minutiae.match import DEFAULT_MATCH, match
 from core.minutiae.photo import PreprocessedPhoto, normalise_contrast, preprocess_photo
 from core.register import camera as cam
 from core.register.bridge import BridgedImage, bridge_photo, surface_to_photo
@@ -104,6 +104,14 @@ class RegistrationParams:
 
 
 DEFAULT_PARAMS = RegistrationParams()
+
+#: Spectral matching between a photo and the unwrapped 3D image: the two differ by perspective
+#: and by the curvature the unwrapping flattens, so pairs are compatible at larger distance
+#: differences than between two prints (rho's distance sigmoid at 20 px instead of 5, and a
+#: lower bar to join): on phantom photos this finds 19-23 pairs (18-21 right) where the
+#: print setting finds 4 (all right), and 7-9 right pairs on hard photos where it finds 0-4.
+PAIR_MATCH = replace(DEFAULT_MATCH, mu_rho=(20.0, np.pi / 12, np.pi / 12), tau_rho=(-0.4, -30.0, -30.0),
+                     spectral_min_compat=0.2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -513,7 +521,7 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
     t1 = time.perf_counter()
     pairs0 = np.zeros((0, 2), np.intp)
     if len(m) >= cam.MIN_DLT_PAIRS:
-        pairs0 = match(build_template(m, ppi=pre.image.ppi), reference.template).pairs
+        pairs0 = match(build_template(m, ppi=pre.image.ppi), reference.template, q=PAIR_MATCH).pairs
     timings["match"] = time.perf_counter() - t1
     n0 = len(pairs0)
     t1 = time.perf_counter()
