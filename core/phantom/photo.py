@@ -5,7 +5,7 @@ Optional :class:`PhotoConditions` make the photos as hard as real ones (docs/pha
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -17,7 +17,8 @@ from core.phantom.scan import splat_samples
 from core.phantom.surface import FingerSurface
 
 __all__ = ["SimulatedPhoto", "CV_FROM_SENSOR", "camera_matrix", "photo_pose", "simulate_photo",
-           "project", "PHOTO_VIEWS", "PhotoConditions", "HARD_PHOTOS", "distort_pixels"]
+           "project", "PHOTO_VIEWS", "PhotoConditions", "HARD_PHOTOS", "HARD_ALL_PHOTOS", "APPEARANCE",
+           "distort_pixels"]
 
 #: The OpenCV camera frame (x right, y down, looking along +z) from the project's sensor frame
 #: (x right, y up, looking along -z): ``p_cv = CV_FROM_SENSOR @ p_sensor``. A proper rotation.
@@ -92,6 +93,9 @@ class PhotoConditions:
         lens, which must come close to the finger (strong perspective).
     jpeg_quality : JPEG quality replacing the ``jpeg_quality`` argument, or None.
     radial_k1, radial_k2 : (lo, hi) OpenCV radial distortion coefficients (barrel: k1 < 0).
+    probability : each appearance condition (:data:`APPEARANCE`: contrast, defocus, motion
+        blur, highlights, creases, clutter) is present in a photo with this probability; the
+        camera's (focal length, distortion, JPEG quality) always are.
     """
 
     ridge_contrast: tuple[float, float] = (1.0, 1.0)
@@ -104,18 +108,26 @@ class PhotoConditions:
     jpeg_quality: int | None = None
     radial_k1: tuple[float, float] = (0.0, 0.0)
     radial_k2: tuple[float, float] = (0.0, 0.0)
+    probability: float = 1.0
 
     def to_dict(self) -> dict:
         """JSON-ready form."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
-#: Photos as hard as real ones: faint ridges, defocus and motion blur, oily highlights, creases,
-#: a cluttered background, a wide lens close to the finger with its barrel distortion, JPEG 60.
+#: The conditions of the finger's appearance, each present with ``PhotoConditions.probability``.
+APPEARANCE = ("ridge_contrast", "defocus_px", "motion_blur_px", "highlights", "creases", "clutter")
+
+#: Photos as hard as real ones: every photo from a wide lens close to the finger (strong
+#: perspective) with its barrel distortion, at JPEG quality 60; and each with about half of
+#: these troubles, at their bad end: faint ridges, defocus, motion blur, oily highlights,
+#: creases, a cluttered background (a real photo rarely has all six at once).
 HARD_PHOTOS = PhotoConditions(ridge_contrast=(0.35, 0.6), defocus_px=(0.3, 1.0),
                               motion_blur_px=(2.0, 6.0), highlights=(1, 3), creases=(2, 5),
                               clutter=True, focal_factor=(0.75, 0.95), jpeg_quality=60,
-                              radial_k1=(-0.12, -0.05), radial_k2=(0.0, 0.03))
+                              radial_k1=(-0.12, -0.05), radial_k2=(0.0, 0.03), probability=0.5)
+#: All six troubles in every photo (the worst case; reported beside HARD_PHOTOS).
+HARD_ALL_PHOTOS = replace(HARD_PHOTOS, probability=1.0)
 
 
 def _condition_rng(rng: np.random.Generator) -> np.random.Generator:
@@ -260,9 +272,11 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     if width < 64 or height < 64:
         raise InputError(f"photo size must be at least 64 x 64, got {size!r}")
     ff = float(rng.uniform(1.2, 1.5)) if focal_factor is None else float(focal_factor)
-    cond, crng = conditions, None
+    cond, crng, on = conditions, None, {}
     if cond is not None:
         crng = _condition_rng(rng)
+        # which appearance conditions this photo has (each with cond.probability)
+        on = dict(zip(APPEARANCE, crng.random(len(APPEARANCE)) < cond.probability))
         if cond.focal_factor is not None and focal_factor is None:
             ff = _draw(crng, cond.focal_factor)
         if cond.jpeg_quality is not None:
@@ -309,11 +323,11 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     soft = f32(rng.uniform(0.45, 0.85))
     contrast = f32(1.0)
     if cond is not None:
-        contrast = f32(_draw(crng, cond.ridge_contrast))
+        contrast = f32(_draw(crng, cond.ridge_contrast)) if on["ridge_contrast"] else f32(1.0)
         soft = soft * contrast
     hu, hw = (soft * g.astype(f32) for g in surface.relief_gradient(u, w))
     crease_dark = None
-    if cond is not None and cond.creases[1] > 0:
+    if cond is not None and cond.creases[1] > 0 and on["creases"]:
         prof, hu, hw, crease_dark = _creases(surface, crng, _draw(crng, cond.creases, True), u, w, prof, hu, hw)
     n = n_s.astype(f32)[wi] - hu[:, None] * tu_s.astype(f32)[wi] - hw[:, None] * tw_s.astype(f32)[wi]
     n /= np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
@@ -339,13 +353,13 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
         if crease_dark is not None:
             albedo = albedo * crease_dark
         gloss = ks * spec
-        n_hl = _draw(crng, cond.highlights, True)
+        n_hl = _draw(crng, cond.highlights, True) if on["highlights"] else 0
         if n_hl > 0:
             gloss = gloss + _highlights(surface, crng, n_hl, u, w, n, half)
         shade = albedo[:, None] * tone * (ambient + kd * diffuse)[:, None] + f32(255.0) * gloss[:, None]
 
     img = _background(rng, height, width).reshape(-1, 3)
-    if cond is not None and cond.clutter:
+    if cond is not None and cond.clutter and on["clutter"]:
         img = _clutter(crng, img.reshape(height, width, 3)).reshape(-1, 3)
     mask = np.zeros(height * width, bool)
     mask[pix] = True
@@ -363,7 +377,7 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     t[pix] = np.clip(blur_per_mm * np.abs(dist_px - focus) / (sigma1 - sigma0), 0.0, 1.0)
     dist_coeffs = np.zeros(5)
     if cond is not None:
-        sigma0 += _draw(crng, cond.defocus_px) * scale
+        sigma0 += (_draw(crng, cond.defocus_px) if on["defocus_px"] else 0.0) * scale
         sigma1 = sigma0 + 2.5 * scale
         k1, k2 = _draw(crng, cond.radial_k1), _draw(crng, cond.radial_k2)
         if k1 != 0.0 or k2 != 0.0:
@@ -377,7 +391,7 @@ def simulate_photo(surface: FingerSurface, rng: np.random.Generator, *, name: st
     t = cv2.GaussianBlur(t.reshape(height, width), (0, 0), sigma1)[..., None]
     img = (1.0 - t) * cv2.GaussianBlur(img, (0, 0), sigma0) + t * cv2.GaussianBlur(img, (0, 0), sigma1)
     if cond is not None:
-        length = _draw(crng, cond.motion_blur_px) * scale
+        length = (_draw(crng, cond.motion_blur_px) if on["motion_blur_px"] else 0.0) * scale
         if length >= 1.0:
             img = cv2.filter2D(img, -1, _motion_kernel(length, crng.uniform(0.0, np.pi)),
                                borderType=cv2.BORDER_REFLECT)

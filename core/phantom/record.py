@@ -130,7 +130,9 @@ def truth_document(finger, profile_name: str) -> dict:
         "photos": [{"step": p.name, "K": _r(p.K), "pose_finger_to_camera": p.pose.to_dict(),
                     "P": _r(p.P, 9), "image_size": [int(p.rgb.shape[1]), int(p.rgb.shape[0])],
                     "minutiae_px": _r(p.minutiae_px, 3),
-                    "minutiae_visible": np.asarray(p.minutiae_visible).astype(bool).tolist()}
+                    "minutiae_visible": np.asarray(p.minutiae_visible).astype(bool).tolist(),
+                    **({"dist_coeffs": _r(p.dist_coeffs, 9), "conditions": p.conditions.to_dict()}
+                       if p.conditions is not None else {})}
                    for p in finger.photos],
         "contact": {"ppi": float(contact.ppi), "pressure": float(contact.pressure),
                     "sampled": [int(i) for i in contact.sampled],

@@ -13,7 +13,7 @@ from core.errors import InputError
 from core.finger import FingerKind
 from core.phantom.contact import ContactSequence, simulate_rolling
 from core.phantom.pattern import RidgePattern, generate_ridge_pattern
-from core.phantom.photo import PHOTO_VIEWS, SimulatedPhoto, simulate_photo
+from core.phantom.photo import PHOTO_VIEWS, PhotoConditions, SimulatedPhoto, simulate_photo
 from core.phantom.scan import SCAN_SIDES, SimulatedScan, simulate_scan
 from core.phantom.shape import FingerShape, sample_shape
 from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
@@ -121,7 +121,9 @@ class PhantomFinger:
             "photos": [{"name": ph.name, "K": _json(ph.K), "pose": ph.pose.to_dict(), "P": _json(ph.P),
                         "size": [int(ph.rgb.shape[1]), int(ph.rgb.shape[0])],
                         "minutiae_px": _json(ph.minutiae_px), "minutiae_visible": _json(ph.minutiae_visible),
-                        "minutiae_direction": _json(ph.minutiae_direction)} for ph in self.photos],
+                        "minutiae_direction": _json(ph.minutiae_direction),
+                        **({"dist_coeffs": _json(ph.dist_coeffs), "conditions": ph.conditions.to_dict()}
+                           if ph.conditions is not None else {})} for ph in self.photos],
             "contact": {"ppi": c.ppi, "pressure": c.pressure, "frames": int(len(c.frames)),
                         "size": [int(c.frames.shape[2]), int(c.frames.shape[1])],
                         "sampled": _json(c.sampled), "roll_deg": _json(c.roll_deg),
@@ -172,7 +174,8 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> PhantomFinger:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY,
+                    photo_conditions: PhotoConditions | None = None) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -185,6 +188,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
     minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
         1.0 is the pattern's natural density).
+    photo_conditions : harder photos (:class:`core.phantom.photo.PhotoConditions`, e.g.
+        ``HARD_PHOTOS``); None keeps the default photos.
 
     Returns
     -------
@@ -218,7 +223,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     photos = []
     for name in PHOTO_VIEWS:
         clock.start(name)
-        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size))
+        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size,
+                                     conditions=photo_conditions))
     clock.start("contact")
     contact = simulate_rolling(surface, rngs["contact"], n_frames=profile.contact_frames, pressure=pressure,
                                size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm)

@@ -78,8 +78,8 @@ class RegistrationParams:
     guided_periods: tuple[float, float] = (1.0, 0.8)
     guided_angle_deg: float = 40.0
     max_rounds: int = 6
-    min_inliers: int = 12
-    max_error_periods: float = 0.4
+    min_inliers: int = 10
+    max_error_periods: float = 0.5
     focal_range: tuple[float, float] = (0.3, 6.0)
     max_aspect_dev: float = 0.1
     max_skew: float = 0.05
@@ -91,7 +91,7 @@ class RegistrationParams:
     flow_fallback: bool = True
     dense_sigma_periods: float = 0.08
     min_ridge_correlation: float = 0.3
-    min_ridge_agreement: float = 0.6
+    min_ridge_agreement: float = 0.55
     min_flow_score: float = 0.4
     typical_focal: float = 1.1
     seed: int = 0

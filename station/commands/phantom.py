@@ -29,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--pressure", type=float, default=1.0,
                    help="contact pressure relative to normal (default 1.0)")
     p.add_argument("--weak-relief", action="store_true", help="shallow ridges (about 0.015 mm)")
+    p.add_argument("--hard-photos", action="store_true",
+                   help="phone photos as hard as real ones (core.phantom.photo.HARD_PHOTOS)")
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.set_defaults(func=run)
 
@@ -50,8 +52,10 @@ def run(args: argparse.Namespace) -> int:
     profile = FULL if args.profile == "full" else SMALL
     print(f"simulating {args.kind} finger, seed {args.seed}, {args.profile} profile ...",
           file=sys.stderr, flush=True)
+    from core.phantom.photo import HARD_PHOTOS
     finger = simulate_finger(args.seed, args.kind, profile, pressure=args.pressure,
-                             weak_relief=args.weak_relief)
+                             weak_relief=args.weak_relief,
+                             photo_conditions=HARD_PHOTOS if args.hard_photos else None)
     simulated = time.perf_counter()
     print("writing session ...", file=sys.stderr, flush=True)
     record_phantom(finger, out, profile_name=args.profile)

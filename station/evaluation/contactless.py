@@ -25,7 +25,10 @@ CONTACT_FRAMES = 8
 
 def add_arguments(parser) -> None:
     parser.add_argument("--hard", action="store_true",
-                        help="photos as hard as real ones (core.phantom.photo.HARD_PHOTOS)")
+                        help="photos as hard as real ones (core.phantom.photo.HARD_PHOTOS: wide "
+                             "distorted lens, JPEG 60, about half of six troubles each)")
+    parser.add_argument("--hard-all", action="store_true",
+                        help="all six troubles in every photo (HARD_ALL_PHOTOS, the worst case)")
     parser.add_argument("--cloud", choices=CLOUDS, default="truth-fused",
                         help="3D finger: the scans fused by their true poses (default) or by the "
                              "fusion stage")
@@ -46,7 +49,7 @@ def add_arguments(parser) -> None:
 
 # ------------------------------------------------------------------------------------ phantoms
 
-def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool = False,
+def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool | str = False,
                    cloud: str = "truth-fused", contact: bool = True) -> dict:
     """One phantom finger's 3D cloud, photos and contact frames (only what this stage uses).
 
@@ -60,7 +63,7 @@ def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool = False
     """
     from core.phantom import simulate as sim
     from core.phantom.contact import simulate_rolling
-    from core.phantom.photo import HARD_PHOTOS, PHOTO_VIEWS, simulate_photo
+    from core.phantom.photo import HARD_ALL_PHOTOS, HARD_PHOTOS, PHOTO_VIEWS, simulate_photo
     from core.phantom.scan import SCAN_SIDES, simulate_scan
     from core.pointcloud import PointCloud
 
@@ -72,8 +75,9 @@ def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool = False
         fused = PointCloud(pts)
     else:
         fused = _fused_cloud(scans)
-    photos = [simulate_photo(surface, rngs[n], name=n, size=prof.photo_size,
-                             conditions=HARD_PHOTOS if hard else None) for n in PHOTO_VIEWS]
+    conditions = HARD_ALL_PHOTOS if hard == "all" else (HARD_PHOTOS if hard else None)
+    photos = [simulate_photo(surface, rngs[n], name=n, size=prof.photo_size, conditions=conditions)
+              for n in PHOTO_VIEWS]
     frames = []
     if contact:
         seq = simulate_rolling(surface, rngs["contact"], n_frames=CONTACT_FRAMES, size_px=prof.contact_size_px,
@@ -163,8 +167,8 @@ def run(args, progress) -> dict:
     first = None
     for seed, kind in phantom_cases(args, progress):
         t0 = time.perf_counter()
-        data = phantom_finger(seed, kind, profile=args.profile, hard=args.hard, cloud=args.cloud,
-                              contact=not args.no_contact)
+        data = phantom_finger(seed, kind, profile=args.profile, hard="all" if args.hard_all else args.hard,
+                              cloud=args.cloud, contact=not args.no_contact)
         t_sim = time.perf_counter() - t0
         t0, c0 = time.perf_counter(), time.process_time()
         ref = prepare_reference(data["cloud"])
@@ -181,15 +185,16 @@ def run(args, progress) -> dict:
         if not args.no_impostors:
             if pending is not None:
                 impostor_round(pending, here)
+                if pending is not first:
+                    pending.clear()
             else:
                 first = here
             pending = here
+        fg.pop("ref")                  # the impostor round keeps what it needs in ``here``
         fingers.append(fg)
         del data
     if not args.no_impostors and pending is not None and first is not None and pending is not first:
         impostor_round(pending, first)
-    for fg in fingers:
-        fg.pop("ref", None)
     out = _summary(photos, impostors, fingers, args)
     if not args.no_contact:
         out.update(_contact_figures(photos, fingers, match, eer, progress))
@@ -248,7 +253,8 @@ def _summary(photos, impostors, fingers, args) -> dict:
         for k, v in p["stage_seconds"].items():
             stages.setdefault(k, []).append(v)
     out = {
-        "cloud": args.cloud, "hard": bool(args.hard), "model": args.model, "dense": not args.no_dense,
+        "cloud": args.cloud, "hard": "all" if args.hard_all else bool(args.hard), "model": args.model,
+        "dense": not args.no_dense,
         "photos": n,
         "registered": len(reg),
         "success_rate": (sum(p["success"] for p in photos) / n) if n else float("nan"),
