@@ -138,7 +138,10 @@ class ContactlessRegistration:
     bridged : BridgedImage (registered photos only) or None.
     timings : seconds per step ("preprocess", "extract", "match", "camera", "dense", "checks",
         "bridge", "total").
-    dense : figures of the last dense round ("dense_constraints", "dense_ncc_median").
+    dense : figures of the last dense round ("dense_constraints", "dense_agreeing",
+        "dense_ncc_median") and how the camera was started ("start": "minutiae" or "flow").
+    cpu_timings : CPU seconds per step (``time.process_time``; the wall clock of a shared
+        machine says little).
     """
 
     registered: bool
@@ -161,6 +164,7 @@ class ContactlessRegistration:
     bridged: BridgedImage | None = None
     timings: dict = field(default_factory=dict)
     dense: dict = field(default_factory=dict)
+    cpu_timings: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """JSON-ready figures (no arrays but the camera's)."""
@@ -172,7 +176,7 @@ class ContactlessRegistration:
                 "reprojection_error_periods": self.reprojection_error_periods,
                 "period_px": self.period_px, **self.dense,
                 "checks": {k: {"value": v, "limit": lim, "passed": ok} for k, (v, lim, ok) in self.checks.items()},
-                "timings_s": dict(self.timings)}
+                "timings_s": dict(self.timings), "cpu_seconds": dict(self.cpu_timings)}
 
 
 def camera_errors(camera: cam.Camera, uv: np.ndarray, xyz: np.ndarray) -> np.ndarray:
@@ -180,15 +184,6 @@ def camera_errors(camera: cam.Camera, uv: np.ndarray, xyz: np.ndarray) -> np.nda
     px, depth = camera.project(xyz)
     err = np.linalg.norm(px - uv, axis=1)
     return np.where((depth > 0) & np.isfinite(err), err, np.inf)
-
-
-def _fit(model: str, P: np.ndarray, uv: np.ndarray, xyz: np.ndarray, size, params: RegistrationParams) -> cam.Camera:
-    """The camera of ``model`` fitted (E_g) to inlier pairs, starting from the DLT's P."""
-    if model == "dlt":
-        return cam.decompose(cam.refine(P, uv, xyz))
-    if model == "pnp":
-        return cam.refine_constrained(P, uv, xyz, size, focal=params.focal_px)
-    return cam.refine_constrained(P, uv, xyz, size, radial=model == "constrained-radial")
 
 
 def guided_pairs(camera: cam.Camera, reference: Reference3D, uv: np.ndarray, angle: np.ndarray,
@@ -293,6 +288,16 @@ def _reason(checks: dict) -> str | None:
         if not ok:
             return words[name](value, limit)
     return None
+
+
+def _now() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _lap(wall: dict, cpu: dict, name: str, since: tuple[float, float]) -> None:
+    """Record wall and CPU seconds of a step (CPU seconds say what a free core would take)."""
+    wall[name] = time.perf_counter() - since[0]
+    cpu[name] = time.process_time() - since[1]
 
 
 def minutia_weights(angle: np.ndarray, period: float, along: float = 0.45,
@@ -492,39 +497,41 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
     ContactlessRegistration (``registered`` False with ``reason`` for any photo it cannot
     register: no finger, too few minutiae, another finger, ...).
     """
-    t0 = time.perf_counter()
+    t0 = _now()
     timings: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     rgb = np.asarray(rgb)
     size = (int(rgb.shape[1]), int(rgb.shape[0])) if rgb.ndim >= 2 else (0, 0)
     pre = preprocess_photo(rgb, target_period_px=reference.period_px, finger_width_mm=reference.width_mm)
-    timings["preprocess"] = time.perf_counter() - t0
+    _lap(timings, cpu, "preprocess", t0)
     empty2 = np.zeros((0, 2))
 
     def fail(reason, *, camera=None, photo_m=np.zeros((0, 5)), initial=0, rounds=(), period=float("nan"),
              checks=None):
-        timings["total"] = time.perf_counter() - t0
+        _lap(timings, cpu, "total", t0)
         return ContactlessRegistration(False, reason, camera, params.model, 0, np.zeros((0, 2), np.intp),
                                        empty2, np.zeros((0, 3)), np.zeros(0), float("nan"), float("nan"),
-                                       period, checks or {}, photo_m, initial, tuple(rounds), pre, None, timings)
+                                       period, checks or {}, photo_m, initial, tuple(rounds), pre, None, timings,
+                                       {}, cpu)
 
     if pre.image is None:
         return fail(pre.reason)
     period = pre.period_px if np.isfinite(pre.period_px) else reference.period_px / pre.scale
-    t1 = time.perf_counter()
+    t1 = _now()
     res = (extractor or get_extractor("fpstation")).extract(pre.image)
     m = minutiae_to_array(res.minutiae)
-    timings["extract"] = time.perf_counter() - t1
+    _lap(timings, cpu, "extract", t1)
     photo_m = m.copy()
     if len(m):
         photo_m[:, :2] = pre.to_photo(m[:, :2])
     uv, angle = photo_m[:, :2], photo_m[:, 2]
-    t1 = time.perf_counter()
+    t1 = _now()
     pairs0 = np.zeros((0, 2), np.intp)
     if len(m) >= cam.MIN_DLT_PAIRS:
         pairs0 = match(build_template(m, ppi=pre.image.ppi), reference.template, q=PAIR_MATCH).pairs
-    timings["match"] = time.perf_counter() - t1
+    _lap(timings, cpu, "match", t1)
     n0 = len(pairs0)
-    t1 = time.perf_counter()
+    t1 = _now()
     rng = np.random.default_rng(params.seed)
     camera, pairs, rounds, why = None, np.zeros((0, 2), np.intp), [], None
     if len(m) < cam.MIN_DLT_PAIRS:
@@ -542,13 +549,13 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
                 pairs = got
             except InputError as exc:
                 why = f"implausible camera: {exc}"
-    timings["camera"] = time.perf_counter() - t1
+    _lap(timings, cpu, "camera", t1)
     start = "minutiae"
     levels = COARSE_LEVELS
     if camera is None and params.flow_fallback and params.dense_rounds > 0:
-        t1 = time.perf_counter()
+        t1 = _now()
         camera, flow_why = _flow_camera(pre, reference, size, period, params)
-        timings["flow"] = time.perf_counter() - t1
+        _lap(timings, cpu, "flow", t1)
         if camera is None:
             why = f"{why}; {flow_why}"
         else:
@@ -558,16 +565,16 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
     thr = params.inlier_periods * period
     dense_info: dict = {}
     if params.dense_rounds > 0:
-        t1 = time.perf_counter()
+        t1 = _now()
         grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
         if pre.scale < 1.0:
             grey = cv2.GaussianBlur(grey, (0, 0), 0.5 / pre.scale)
         camera, dense_info = _dense_refine(camera, grey, pre, reference, uv[pairs[:, 0]], angle[pairs[:, 0]],
                                            reference.points[pairs[:, 1]], size, period, params, levels)
-        timings["dense"] = time.perf_counter() - t1
+        _lap(timings, cpu, "dense", t1)
     dense_info["start"] = start
     # the final minutia inliers of the final camera
-    t1 = time.perf_counter()
+    t1 = _now()
     gp = guided_pairs(camera, reference, uv, angle, size, params.guided_periods[1] * period,
                       np.radians(params.guided_angle_deg))
     if len(gp):
@@ -589,27 +596,14 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
         checks["ridge_agreement"] = (float(agree), params.min_ridge_agreement,
                                      bool(agree >= params.min_ridge_agreement))
     reason = _reason(checks)
-    timings["checks"] = time.perf_counter() - t1
+    _lap(timings, cpu, "checks", t1)
     bridged = None
     if reason is None and bridge:
-        t1 = time.perf_counter()
+        t1 = _now()
         grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
         bridged = bridge_photo(grey, pre.photo_valid, reference, camera, photo_scale=pre.scale)
-        timings["bridge"] = time.perf_counter() - t1
-    timings["total"] = time.perf_counter() - t0
+        _lap(timings, cpu, "bridge", t1)
+    _lap(timings, cpu, "total", t0)
     return ContactlessRegistration(reason is None, reason, camera, params.model, int(len(pairs)), pairs,
                                    p_uv, p_xyz, err, med, med / period, period, checks, photo_m, n0,
-                                   tuple(rounds), pre, bridged, timings, dense_info)
-
-
-def _finite_camera(P: np.ndarray) -> bool:
-    try:
-        cam.decompose(P)
-        return True
-    except InputError:
-        return False
-
-
-def with_model(params: RegistrationParams, model: str, focal_px: float | None = None) -> RegistrationParams:
-    """``params`` with another camera model (and focal length for ``"pnp"``)."""
-    return replace(params, model=model, focal_px=focal_px if focal_px is not None else params.focal_px)
+                                   tuple(rounds), pre, bridged, timings, dense_info, cpu)

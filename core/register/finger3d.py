@@ -71,13 +71,6 @@ class Reference3D:
         return _MapView(self.mask[::factor, ::factor], self.position_map[::factor, ::factor],
                         self.normal_map[::factor, ::factor])
 
-    def lookup(self, xy: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """Per-pixel ``values`` (H, W, C) at the nearest pixel of (N, 2) unwrapped positions."""
-        h, w = self.mask.shape
-        c = np.clip(np.rint(xy[:, 0]).astype(np.int64), 0, w - 1)
-        r = np.clip(np.rint(xy[:, 1]).astype(np.int64), 0, h - 1)
-        return values[r, c]
-
 
 @dataclass(frozen=True, eq=False)
 class _MapView:

@@ -223,7 +223,8 @@ def _register_one(fg, ph, surface, params, register_photo, args, progress) -> di
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rec = {"seed": fg["seed"], "kind": fg["kind"].value, "photo": ph.name, "registered": bool(reg.registered),
            "reason": reg.reason, "inliers": reg.inliers, "seconds": wall, "cpu_seconds": cpu,
-           "stage_seconds": dict(reg.timings), "start": reg.dense.get("start"),
+           "stage_seconds": dict(reg.timings), "stage_cpu_seconds": dict(reg.cpu_timings),
+           "start": reg.dense.get("start"),
            "checks": _check_values(reg), "_reg": _Kept(reg)}
     if reg.camera is not None:
         rec.update(truth_errors(reg, ph, surface))
@@ -249,9 +250,12 @@ def _summary(photos, impostors, fingers, args) -> dict:
     reg = [p for p in photos if p["registered"]]
     wrong = [p for p in reg if not p["success"]]
     stages: dict[str, list] = {}
+    stages_cpu: dict[str, list] = {}
     for p in photos:
         for k, v in p["stage_seconds"].items():
             stages.setdefault(k, []).append(v)
+        for k, v in p["stage_cpu_seconds"].items():
+            stages_cpu.setdefault(k, []).append(v)
     out = {
         "cloud": args.cloud, "hard": "all" if args.hard_all else bool(args.hard), "model": args.model,
         "dense": not args.no_dense,
@@ -267,7 +271,11 @@ def _summary(photos, impostors, fingers, args) -> dict:
         "seconds_median": _median(p["seconds"] for p in photos),
         "cpu_seconds_median": _median(p["cpu_seconds"] for p in photos),
         "stage_seconds": {k: float(np.median(v)) for k, v in stages.items()},
+        "stage_cpu_seconds": {k: float(np.median(v)) for k, v in stages_cpu.items()},
         "reference_seconds_median": _median(f["reference_s"] for f in fingers),
+        "reference_cpu_seconds_median": _median(f["reference_cpu_s"] for f in fingers),
+        "photo_over_reference_cpu": (_median(p["cpu_seconds"] for p in photos)
+                                     / max(_median(f["reference_cpu_s"] for f in fingers), 1e-9)),
         "impostor_photos": len(impostors),
         "impostor_registered": sum(1 for i in impostors if i["registered"]),
         "failure_reasons": sorted({p["reason"] for p in photos if not p["registered"]}),
@@ -285,21 +293,33 @@ def _summary(photos, impostors, fingers, args) -> dict:
 
 
 def _margins(photos, impostors) -> dict:
-    """How far the accepted genuine photos and the rejected impostors are from the thresholds."""
+    """How far accepted genuine photos and impostors are from each threshold: the worst accepted
+    genuine photo, and the best impostor among those that pass every *other* check (the one
+    this check alone keeps out), and the best impostor overall."""
     from core.register.contactless import DEFAULT_PARAMS
+
+    limits = {"inliers": (DEFAULT_PARAMS.min_inliers, True),
+              "reprojection_error_periods": (DEFAULT_PARAMS.max_error_periods, False),
+              "ridge_correlation": (DEFAULT_PARAMS.min_ridge_correlation, True),
+              "ridge_agreement": (DEFAULT_PARAMS.min_ridge_agreement, True)}
+
+    def passes(checks, name):
+        lim, higher = limits[name]
+        v = checks.get(name)
+        return v is not None and ((v >= lim) if higher else (v <= lim))
 
     out = {}
     gen = [p["checks"] for p in photos if p["registered"]]
     imp = [i["checks"] for i in impostors]
-    for name, limit, higher in (("inliers", DEFAULT_PARAMS.min_inliers, True),
-                                ("reprojection_error_periods", DEFAULT_PARAMS.max_error_periods, False),
-                                ("ridge_correlation", DEFAULT_PARAMS.min_ridge_correlation, True),
-                                ("ridge_agreement", DEFAULT_PARAMS.min_ridge_agreement, True)):
+    for name, (limit, higher) in limits.items():
+        pick = max if higher else min
         g = [c[name] for c in gen if name in c]
-        i = [c[name] for c in imp if name in c]
+        alone = [c[name] for c in imp if name in c and all(passes(c, o) for o in limits if o != name)]
+        every = [c[name] for c in imp if name in c]
         out[name] = {"limit": limit,
                      "genuine_registered_worst": (min(g) if higher else max(g)) if g else None,
-                     "impostor_best": (max(i) if higher else min(i)) if i else None}
+                     "impostor_best_passing_the_others": pick(alone) if alone else None,
+                     "impostor_best": pick(every) if every else None}
     return out
 
 
