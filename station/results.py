@@ -117,6 +117,15 @@ def _unwrap_text(r: StageResult) -> str:
                     for row in r.rows)
 
 
+def _contactless_text(r: StageResult) -> str:
+    """``3/3 1.2`` (photos registered of those offered, median reprojection error px)."""
+    registered = [row for row in r.rows if (row.get("figures") or {}).get("registered")]
+    errors = sorted(row["reprojection_error_px"] for row in registered
+                    if row.get("reprojection_error_px") is not None)
+    text = f"{len(registered)}/{len(r.rows)}"
+    return text + (f" {_fmt(errors[len(errors) // 2])}" if errors else "")
+
+
 COLUMNS = (
     ("unwrap px", "unwrap-generic", _unwrap_text),
     ("fusion mm", "fusion", lambda r: _fmt(r.value("fusion_error_mm"))),
@@ -124,7 +133,7 @@ COLUMNS = (
         _fmt(r.value(k), 2) for k in ("roll_deg", "pitch_deg", "yaw_deg"))
         + (f" ({_fmt(r.value('pose_confidence'), 2)})" if r.value("pose_confidence") is not None
            else "")),
-    ("reproj px", "contactless-registration", lambda r: _fmt(r.value("reprojection_error_px"))),
+    ("photos reg, px", "contactless-registration", _contactless_text),
     ("generic/pose-aware", "contact-registration", lambda r: _fmt(r.value("score_generic"))
         + "/" + _fmt(r.value("score_pose_aware"))),
     ("templates", "extract", lambda r: _fmt(r.value("templates"))),

@@ -251,7 +251,7 @@ def test_stage_stores_one_result_per_photo(tmp_path, finger, other_photo):
     from db.engine import connect
     from db.importer import import_session, start_run
     from db.models import Artifact, CaptureRecord, Result
-    from station.stages import contactless as stage
+    from station.stages import contactless_registration as stage
     from tests.db_helpers import make_session
 
     result = stage.register_photos(finger["cloud"], {"photo-frontal": ("cap-1", finger["photos"][0].rgb),

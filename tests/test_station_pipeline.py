@@ -60,21 +60,32 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
     assert unwrap[:1] == [StageState.RUNNING] and unwrap.count(StageState.DONE) == 1
     assert any(e.state == StageState.RUNNING and e.message.startswith("minutiae of")
                for e in events if e.stage == "extract")
+    contactless = "contactless_registration" not in unavailable
     with database.read_session() as s:
         runs = s.execute(select(PipelineRun.stage, PipelineRun.status)).all()
-        assert sorted(runs) == [("extract", "ok"), ("unwrap-generic", "ok")]
-        kinds = dict(s.execute(select(Artifact.kind, func.count()).group_by(Artifact.kind)).all())
-        assert kinds == {"image": 2, "other": 2, "template": 10}
+        assert sorted(runs) == ([("contactless-registration", "ok")] if contactless else []) + [
+            ("extract", "ok"), ("unwrap-generic", "ok")]
+        # the contactless stage (when built): one result per photo, each linked to its photo;
+        # every registered photo gives a bridged image (and its maps), which gets a template
+        photo_rows = s.execute(select(Result.capture_id, Result.reason).where(
+            Result.stage == "contactless-registration")).all()
+        assert len(photo_rows) == (3 if contactless else 0)
+        assert all(cid is not None for cid, _ in photo_rows)
+        bridged = sum(reason is None for _, reason in photo_rows)
+        assert bridged == (3 if contactless else 0)    # default phantom photos register
+        kinds = dict(s.execute(select(Artifact.kind, func.count()).where(
+            Artifact.subtype != "registration-pairs").group_by(Artifact.kind)).all())
+        assert kinds == {"image": 2 + bridged, "other": 2 + bridged, "template": 10 + bridged}
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(
             Artifact.kind == "template", Artifact.source_artifact_id.is_not(None)))
-        assert (linked, from_images) == (8, 2)
+        assert (linked, from_images) == (8, 2 + bridged)
     results = session_results(database, "phantom-7-index")
     assert [r.position for r in results] == [2]
     unwrap_rows = results[0].stage("unwrap-generic").rows
     assert sorted(r["figures"]["step"] for r in unwrap_rows) == ["scan-left", "scan-right"]
-    assert results[0].stage("extract").value("templates") == 10
+    assert results[0].stage("extract").value("templates") == 10 + bridged
 
 
 def test_cancel_failure_and_decline_stop_nothing_else(session, database):

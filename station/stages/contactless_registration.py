@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.errors import FpstationError
+from station.pipeline import StageDeclined, StageImage
 
 NAME = "contactless-registration"
 TITLE = "register the three photos"
@@ -23,12 +23,6 @@ PARAMETERS = {"model": "constrained", "dense_rounds": 2, "min_inliers": 12, "max
 BRIDGED_SUBTYPE = "bridged-contactless"
 SIDECAR_SUBTYPE = "bridge-sidecar"
 PAIRS_SUBTYPE = "registration-pairs"
-
-try:                                   # the pipeline runner (its own issue) may not be here yet
-    from station.pipeline import StageDeclined
-except ImportError:                    # pragma: no cover - depends on the branch
-    class StageDeclined(FpstationError):
-        """The stage cannot run on this finger (stored as a result with the reason)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,7 +74,6 @@ class ContactlessResult:
 
     def images(self) -> tuple:
         """The bridged images, for the template stage."""
-        from station.pipeline import StageImage
         return tuple(StageImage(p.name, p.bridged, artifact=p.name) for p in self.photos
                      if p.bridged is not None)
 
