@@ -286,3 +286,30 @@ def test_stage_stores_one_result_per_photo(tmp_path, finger, other_photo):
                            and a.subtype == stage.BRIDGED_SUBTYPE)
     finally:
         database.close()
+
+
+def test_wide_lens_photo_is_registered_with_its_distortion(finger):
+    """A camera that is not a pinhole (WIDE_LENS_PHOTOS: wide lens, barrel distortion): the
+    radial model finds the barrel (k1 < 0) and reprojects the true minutiae within half a period."""
+    from core.phantom.photo import WIDE_LENS_PHOTOS
+    surface, rngs = phantom_surface(SEED)
+    ph = simulate_photo(surface, rngs["photo-frontal"], name="photo-frontal", size=(480, 640),
+                        conditions=WIDE_LENS_PHOTOS)
+    assert ph.dist_coeffs[0] < 0 and ph.K[0, 0] / 640 < 1.0
+    reg = register_photo(ph.rgb, finger["ref"], params=RegistrationParams(model="constrained-radial"),
+                         bridge=False)
+    assert reg.registered, reg.reason
+    assert reg.camera.dist[0] < 0
+    assert truth_errors(reg, ph, surface)["reproj_ridges"] < 0.5
+
+
+def test_stage_takes_the_fused_cloud_when_fusion_fused(finger):
+    """The fusion stage's result carries its cloud as PLY bytes; a finger that was not fused
+    gives None (the stage then falls back to the left scan)."""
+    from core.io.pointcloud_io import ply_bytes
+    from station.stages.contactless_registration import _fused_cloud
+    cloud = finger["cloud"]
+    got = _fused_cloud(SimpleNamespace(fused=True, ply=ply_bytes(cloud)))
+    assert np.allclose(got.points, cloud.points, atol=1e-4)
+    assert _fused_cloud(SimpleNamespace(fused=False, ply=None, reason="not fused: ...")) is None
+    assert _fused_cloud(None) is None

@@ -17,7 +17,7 @@ from core.phantom.scan import splat_samples
 from core.phantom.surface import FingerSurface
 
 __all__ = ["SimulatedPhoto", "CV_FROM_SENSOR", "camera_matrix", "photo_pose", "simulate_photo",
-           "project", "PHOTO_VIEWS", "PhotoConditions", "HARD_PHOTOS", "HARD_ALL_PHOTOS", "APPEARANCE",
+           "project", "PHOTO_VIEWS", "PhotoConditions", "HARD_PHOTOS", "HARD_ALL_PHOTOS", "WIDE_LENS_PHOTOS", "APPEARANCE",
            "distort_pixels"]
 
 #: The OpenCV camera frame (x right, y down, looking along +z) from the project's sensor frame
@@ -128,6 +128,11 @@ HARD_PHOTOS = PhotoConditions(ridge_contrast=(0.35, 0.6), defocus_px=(0.3, 1.0),
                               radial_k1=(-0.12, -0.05), radial_k2=(0.0, 0.03), probability=0.5)
 #: All six troubles in every photo (the worst case; reported beside HARD_PHOTOS).
 HARD_ALL_PHOTOS = replace(HARD_PHOTOS, probability=1.0)
+#: Only the camera that is not a pinhole: HARD_PHOTOS' wide lens close to the finger with its
+#: barrel distortion, default appearance and JPEG quality (the model the DLT estimates broken,
+#: nothing else).
+WIDE_LENS_PHOTOS = PhotoConditions(focal_factor=HARD_PHOTOS.focal_factor, radial_k1=HARD_PHOTOS.radial_k1,
+                                   radial_k2=HARD_PHOTOS.radial_k2)
 
 
 def _condition_rng(rng: np.random.Generator) -> np.random.Generator:

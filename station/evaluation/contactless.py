@@ -29,6 +29,9 @@ def add_arguments(parser) -> None:
                              "distorted lens, JPEG 60, about half of six troubles each)")
     parser.add_argument("--hard-all", action="store_true",
                         help="all six troubles in every photo (HARD_ALL_PHOTOS, the worst case)")
+    parser.add_argument("--wide-lens", action="store_true",
+                        help="default photos through a camera that is not a pinhole "
+                             "(WIDE_LENS_PHOTOS: the hard photos' wide lens with barrel distortion only)")
     parser.add_argument("--cloud", choices=CLOUDS, default="truth-fused",
                         help="3D finger: the scans fused by their true poses (default) or by the "
                              "fusion stage")
@@ -49,6 +52,15 @@ def add_arguments(parser) -> None:
 
 # ------------------------------------------------------------------------------------ phantoms
 
+def _photo_set(args):
+    """The photo conditions asked for: False (default), True (--hard), "all", "lens"."""
+    if getattr(args, "hard_all", False):
+        return "all"
+    if getattr(args, "wide_lens", False):
+        return "lens"
+    return bool(getattr(args, "hard", False))
+
+
 def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool | str = False,
                    cloud: str = "truth-fused", contact: bool = True) -> dict:
     """One phantom finger's 3D cloud, photos and contact frames (only what this stage uses).
@@ -63,7 +75,7 @@ def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool | str =
     """
     from core.phantom import simulate as sim
     from core.phantom.contact import simulate_rolling
-    from core.phantom.photo import HARD_ALL_PHOTOS, HARD_PHOTOS, PHOTO_VIEWS, simulate_photo
+    from core.phantom.photo import HARD_ALL_PHOTOS, HARD_PHOTOS, PHOTO_VIEWS, WIDE_LENS_PHOTOS, simulate_photo
     from core.phantom.scan import SCAN_SIDES, simulate_scan
     from core.pointcloud import PointCloud
 
@@ -75,7 +87,7 @@ def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool | str =
         fused = PointCloud(pts)
     else:
         fused = _fused_cloud(scans)
-    conditions = HARD_ALL_PHOTOS if hard == "all" else (HARD_PHOTOS if hard else None)
+    conditions = {"all": HARD_ALL_PHOTOS, "lens": WIDE_LENS_PHOTOS}.get(hard, HARD_PHOTOS if hard else None)
     photos = [simulate_photo(surface, rngs[n], name=n, size=prof.photo_size, conditions=conditions)
               for n in PHOTO_VIEWS]
     frames = []
@@ -167,7 +179,7 @@ def run(args, progress) -> dict:
     first = None
     for seed, kind in phantom_cases(args, progress):
         t0 = time.perf_counter()
-        data = phantom_finger(seed, kind, profile=args.profile, hard="all" if args.hard_all else args.hard,
+        data = phantom_finger(seed, kind, profile=args.profile, hard=_photo_set(args),
                               cloud=args.cloud, contact=not args.no_contact)
         t_sim = time.perf_counter() - t0
         t0, c0 = time.perf_counter(), time.process_time()
@@ -257,7 +269,7 @@ def _summary(photos, impostors, fingers, args) -> dict:
         for k, v in p["stage_cpu_seconds"].items():
             stages_cpu.setdefault(k, []).append(v)
     out = {
-        "cloud": args.cloud, "hard": "all" if args.hard_all else bool(args.hard), "model": args.model,
+        "cloud": args.cloud, "hard": _photo_set(args), "model": args.model,
         "dense": not args.no_dense,
         "photos": n,
         "registered": len(reg),

@@ -130,6 +130,18 @@ def _finite(x) -> float | None:
     return float(x) if x is not None and np.isfinite(x) else None
 
 
+def _fused_cloud(fusion):
+    """The fusion stage's cloud (in the left scan's frame), or None when it did not fuse: its
+    result carries the cloud as ``cloud`` (a PointCloud) or as binary PLY bytes ``ply``."""
+    if fusion is None or getattr(fusion, "fused", True) is False:
+        return None
+    cloud = getattr(fusion, "cloud", None)
+    if cloud is None and getattr(fusion, "ply", None):
+        from core.io.pointcloud_io import parse_point_cloud
+        cloud = parse_point_cloud(fusion.ply, "ply", name="fused cloud")
+    return cloud
+
+
 def compute(inputs, upstream: dict, progress) -> ContactlessResult:
     """The runner's entry: the fused cloud when the fusion stage gave one, else the left scan
     (cameras are then in that scan's frame); every photo the finger has."""
@@ -138,8 +150,7 @@ def compute(inputs, upstream: dict, progress) -> ContactlessResult:
     steps = [s for s in PHOTO_STEPS if s in inputs.photos]
     if not steps:
         raise StageDeclined("not registered: all three photos were skipped")
-    fusion = upstream.get("fusion") if upstream else None
-    cloud = getattr(fusion, "cloud", None) if fusion is not None else None
+    cloud = _fused_cloud(upstream.get("fusion") if upstream else None)
     cloud_name = "fusion"
     if cloud is None:
         scan = next((s for s in ("scan-left", "scan-right") if s in inputs.scans), None)
