@@ -237,6 +237,9 @@ def test_register_photo_command(tmp_path, finger, other_photo):
 
 
 def test_eval_fused_cloud_says_not_available():
+    import importlib.util
+    if importlib.util.find_spec("core.fusion") is not None:
+        pytest.skip("core.fusion is on this branch: --cloud fused runs the fusion")
     from station.evaluation import contactless
     args = SimpleNamespace(cloud="fused", seed=1, n=1, kind=None)
     out = contactless.run(args, lambda _m: None)

@@ -99,14 +99,16 @@ def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool | str =
 
 
 def _fused_cloud(scans):
-    """The fusion stage's cloud (core.fusion, its own issue) in the left scan's frame."""
-    try:
-        from core.fusion import fuse  # noqa: F401  (lands with the fusion issue)
-    except ImportError as exc:
-        raise NotImplementedError("the fusion stage (core.fusion) is not available on this branch: "
-                                  "use --cloud truth-fused") from exc
-    raise NotImplementedError("--cloud fused: the fused cloud's frame differs from the photos' "
-                              "truth by the fusion's pose; wire it when core.fusion lands on main")
+    """The fusion stage's cloud (``core.fusion.fuse``, issue 12) taken into the finger frame (by
+    the left scan's true pose), so that the photos' truth applies; where the scans were not
+    fused, the left scan alone (as the pipeline stage does)."""
+    from core.fusion import fuse
+    from core.pointcloud import PointCloud
+
+    left, right = scans                       # SCAN_SIDES order: scan-left, scan-right
+    result = fuse(left.cloud, right.cloud)
+    cloud = result.fused if result.fused is not None else left.cloud
+    return PointCloud(left.pose.inverse().apply(np.asarray(cloud.points)))
 
 
 # ------------------------------------------------------------------------------------- figures
