@@ -6,10 +6,11 @@ process) records one result per photo (``capture_id`` = the photo) and its artif
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from core.register.contactless import DEFAULT_PARAMS
 from station.pipeline import StageDeclined, StageImage
 
 NAME = "contactless-registration"
@@ -17,8 +18,8 @@ TITLE = "register the three photos"
 REQUIRES: tuple[str, ...] = ()
 USES: tuple[str, ...] = ("fusion",)
 PHOTO_STEPS = ("photo-frontal", "photo-left", "photo-right")
-PARAMETERS = {"model": "constrained", "dense_rounds": 2, "min_inliers": 12, "max_error_periods": 0.4,
-              "min_ridge_agreement": 0.6}
+#: Recorded with each run: every registration parameter (``DEFAULT_PARAMS``).
+PARAMETERS = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(DEFAULT_PARAMS).items()}
 #: Artifact subtypes.
 BRIDGED_SUBTYPE = "bridged-contactless"
 SIDECAR_SUBTYPE = "bridge-sidecar"
@@ -86,7 +87,7 @@ def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progre
     cloud : PointCloud the cameras are estimated in.
     photos : step -> (session capture id, (H, W, 3) uint8 RGB).
     cloud_name : which cloud this is ("fusion", "scan-left"), stored with the cameras.
-    params : RegistrationParams (default: :data:`PARAMETERS`).
+    params : RegistrationParams (default: ``DEFAULT_PARAMS``).
     progress : optional ``progress(fraction, message)``.
 
     Returns
@@ -95,11 +96,11 @@ def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progre
     """
     from core.io.image_io import encode_image
     from core.npzfile import npz_bytes
-    from core.register.contactless import RegistrationParams, register_photo
+    from core.register.contactless import register_photo
     from core.register.drawing import draw_pairs
     from core.register.finger3d import prepare_reference
 
-    params = params or RegistrationParams(model=PARAMETERS["model"], dense_rounds=PARAMETERS["dense_rounds"])
+    params = params or DEFAULT_PARAMS
     report = progress or (lambda _f, _m: None)
     t0 = time.perf_counter()
     report(0.0, "preparing the 3D finger")
