@@ -91,7 +91,7 @@ class RegistrationParams:
     flow_fallback: bool = True
     dense_sigma_periods: float = 0.08
     min_ridge_correlation: float = 0.3
-    min_ridge_agreement: float = 0.55
+    min_ridge_agreement: float = 0.6
     min_flow_score: float = 0.4
     typical_focal: float = 1.1
     seed: int = 0
