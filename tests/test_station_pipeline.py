@@ -60,28 +60,43 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
     assert unwrap[:1] == [StageState.RUNNING] and unwrap.count(StageState.DONE) == 1
     assert any(e.state == StageState.RUNNING and e.message.startswith("minutiae of")
                for e in events if e.stage == "extract")
+    contactless = "contactless_registration" not in unavailable
     with database.read_session() as s:
         runs = s.execute(select(PipelineRun.stage, PipelineRun.status)).all()
-        optional = {"fusion": ("fusion", {"cloud": 1}), "pose": ("pose", {"cloud": 1})}
-        ran = [optional[k] for k in optional if k not in unavailable]
+        # every stage that exists ran once; the other stages' own tests check what they store
+        names = {"fusion": "fusion", "pose": "pose", "contact_registration": "contact-registration",
+                 "contactless_registration": "contactless-registration"}
+        ran = sorted(names[k] for k in names if k not in unavailable)
         assert sorted(runs) == sorted([("extract", "ok"), ("unwrap-generic", "ok")]
-                                      + [(name, "ok") for name, _ in ran])
-        kinds = dict(s.execute(select(Artifact.kind, func.count()).group_by(Artifact.kind)).all())
-        expected = {"image": 2, "other": 2, "template": 10}
-        for _, extra in ran:
-            for kind, n in extra.items():
-                expected[kind] = expected.get(kind, 0) + n
-        assert kinds == expected
+                                      + [(name, "ok") for name in ran])
+        # the contactless stage (when built): one result per photo, each linked to its photo;
+        # every registered photo gives a bridged image (and its maps), which gets a template
+        photo_rows = s.execute(select(Result.capture_id, Result.reason).where(
+            Result.stage == "contactless-registration")).all()
+        assert len(photo_rows) == (3 if contactless else 0)
+        assert all(cid is not None for cid, _ in photo_rows)
+        bridged = sum(reason is None for _, reason in photo_rows)
+        assert bridged == (3 if contactless else 0)    # default phantom photos register
+        # what unwrap and extract stored: both unwrapped scans with their maps, and a template
+        # of every image a stage gave (the 8 frames, 2 unwrapped scans, and later stages' images)
+        stage_of = select(PipelineRun.id, PipelineRun.stage).subquery()
+        kinds = dict(s.execute(select(stage_of.c.stage, func.count()).join(
+            stage_of, Artifact.pipeline_run_id == stage_of.c.id).where(
+            stage_of.c.stage.in_(("unwrap-generic",))).group_by(stage_of.c.stage)).all())
+        assert kinds == {"unwrap-generic": 4}
+        images = s.scalar(select(func.count()).where(Artifact.kind == "image"))
+        templates = s.scalar(select(func.count()).where(Artifact.kind == "template"))
+        assert templates == 8 + images
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(
             Artifact.kind == "template", Artifact.source_artifact_id.is_not(None)))
-        assert (linked, from_images) == (8, 2)
+        assert (linked, from_images) == (8, 2 + bridged)
     results = session_results(database, "phantom-7-index")
     assert [r.position for r in results] == [2]
     unwrap_rows = results[0].stage("unwrap-generic").rows
     assert sorted(r["figures"]["step"] for r in unwrap_rows) == ["scan-left", "scan-right"]
-    assert results[0].stage("extract").value("templates") == 10
+    assert results[0].stage("extract").value("templates") == 10 + bridged
 
 
 def test_cancel_failure_and_decline_stop_nothing_else(session, database):

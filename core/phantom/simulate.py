@@ -14,7 +14,7 @@ from core.finger import FingerKind
 from core.phantom.conditions import ContactConditions, conditions_from_name
 from core.phantom.contact import ContactSequence, simulate_rolling
 from core.phantom.pattern import RidgePattern, generate_ridge_pattern
-from core.phantom.photo import PHOTO_VIEWS, SimulatedPhoto, simulate_photo
+from core.phantom.photo import PHOTO_VIEWS, PhotoConditions, SimulatedPhoto, simulate_photo
 from core.phantom.scan import DEFAULT_SCAN_CONDITIONS, SCAN_SIDES, ScanConditions, SimulatedScan, simulate_scan
 from core.phantom.shape import FingerShape, sample_shape
 from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
@@ -122,7 +122,9 @@ class PhantomFinger:
             "photos": [{"name": ph.name, "K": _json(ph.K), "pose": ph.pose.to_dict(), "P": _json(ph.P),
                         "size": [int(ph.rgb.shape[1]), int(ph.rgb.shape[0])],
                         "minutiae_px": _json(ph.minutiae_px), "minutiae_visible": _json(ph.minutiae_visible),
-                        "minutiae_direction": _json(ph.minutiae_direction)} for ph in self.photos],
+                        "minutiae_direction": _json(ph.minutiae_direction),
+                        **({"dist_coeffs": _json(ph.dist_coeffs), "conditions": ph.conditions.to_dict()}
+                           if ph.conditions is not None else {})} for ph in self.photos],
             "contact": {"ppi": c.ppi, "pressure": c.pressure, "frames": int(len(c.frames)),
                         "size": [int(c.frames.shape[2]), int(c.frames.shape[1])],
                         "sampled": _json(c.sampled), "roll_deg": _json(c.roll_deg),
@@ -192,7 +194,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
                     scan_conditions: dict[str, ScanConditions] | None = None,
                     shape_model: str = "ellipse", near_circular: bool = False,
                     contact_conditions: ContactConditions | str | None = None,
-                    contact_model: str = "arclength") -> PhantomFinger:
+                    contact_model: str = "arclength",
+                    photo_conditions: PhotoConditions | None = None) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -213,6 +216,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
         a preset name (core.phantom.conditions.PRESETS) or ``"realistic"`` (a mix drawn from the
         seed's "contact-conditions" generator); None: the default frames.
     contact_model : "arclength" (default) or "elastic" (core.phantom.elastic).
+    photo_conditions : harder photos (:class:`core.phantom.photo.PhotoConditions`, e.g.
+        ``HARD_PHOTOS``); None keeps the default photos.
 
     Returns
     -------
@@ -249,7 +254,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     photos = []
     for name in PHOTO_VIEWS:
         clock.start(name)
-        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size))
+        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size,
+                                     conditions=photo_conditions))
     clock.start("contact")
     cond = contact_conditions
     if isinstance(cond, str):

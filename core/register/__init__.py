@@ -1,4 +1,3 @@
-"""Cross-modal registration of a 3D finger: contact impressions (``contact``) and photos.
-
-Each registration lives in its own module; this package holds no shared state.
+"""Cross-modal registration of a 3D finger: contact impressions (``contact``) and phone photos
+(``contactless``, camera model), one module per paper stage; see docs/pipeline/registration.md.
 """
