@@ -87,6 +87,27 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     assert det["fnmr"] == sorted(det["fnmr"], reverse=True)   # FNMR falls as FMR is allowed up
 
 
+def test_eval_fvc_on_several_sets(tmp_path, capsys):
+    roots = []
+    for k, (folder, fingers) in enumerate(((DB1, (101, 102)), (DB1.parent / "DB2_B", (101, 102)))):
+        root = tmp_path / f"set{k}"
+        root.mkdir()
+        for f in fingers:
+            for i in (1, 2):
+                (root / f"{f}_{i}.tif").symlink_to(folder / f"{f}_{i}.tif")
+        roots.append(root)
+    argv = ["eval", "fvc", "--root", str(roots[0]), "--root", str(roots[1])]
+    assert main(argv + ["--ppi", "500", "--ppi", "569", "--json"]) == 0
+    fig = json.loads(capsys.readouterr().out)
+    assert set(fig["sets"]) == {str(r) for r in roots}
+    assert [fig["sets"][str(r)]["ppi"] for r in roots] == [500, 569]
+    assert fig["eer_cross_mean"] == pytest.approx(
+        np.mean([fig["sets"][str(r)]["eer_cross"] for r in roots]))
+    assert all(s["genuine"] == 2 and s["impostor_cross"] == 4 for s in fig["sets"].values())
+    assert main(argv + ["--ppi", "500", "--ppi", "569", "--ppi", "512"]) == 1
+    assert "--ppi was given 3 times for 2 --root" in capsys.readouterr().err
+
+
 def test_eval_fvc_on_a_folder_without_images(tmp_path, capsys):
     assert main(["eval", "fvc", "--root", str(tmp_path)]) == 1
     assert "no FVC images" in capsys.readouterr().err

@@ -18,11 +18,12 @@ from core.image import FingerImage, ImageModality
 from core.minutia import Minutia, MinutiaType
 from core.minutiae import postprocess as pp
 from core.minutiae.binarize import binarize, thin
+from core.minutiae.clarity import clear_foreground, ridge_clarity
 from core.minutiae.detect import crossing_number, detect
 from core.minutiae.enhance import enhance_foreground
 from core.minutiae.frequency import ridge_period
 from core.minutiae.orientation import orientation_field
-from core.minutiae.segmentation import normalise, segment
+from core.minutiae.segmentation import band_ratio, normalise, ridge_foreground, segment
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,15 @@ class ExtractionParams:
         pixels (at 500 ppi) means the image is not a fingerprint (a finger has a few hundred).
     max_minutiae : at most this many minutiae are returned, the best quality first (255 is the
         most an ISO/IEC 19794-2 view can hold).
+    seg_band : once the period T is known, the foreground keeps only where the share of the
+        local energy at ridge frequencies (:func:`segmentation.band_ratio`, window
+        ``seg_band_window`` x T) exceeds this (0: off).
+    clarity_sigma : window of the ridge-clarity map (:mod:`clarity`), fraction of T; 0 turns
+        the clarity map off.
+    seg_clarity : the foreground keeps only areas of smoothed clarity above this (0: off).
+    min_clarity : minutiae where the clarity is below this are dropped (-1: off).
+    quality_from : "coherence" (quality 100 sqrt(coherence)) or "clarity" (100 x clarity),
+        either times the border factor.
     """
 
     ridges_dark: bool = True
@@ -92,6 +102,12 @@ class ExtractionParams:
     max_ppi: float = 2000.0
     max_candidates: int = 1500
     max_minutiae: int = 255
+    seg_band: float = 0.0
+    seg_band_window: float = 1.5
+    clarity_sigma: float = 0.0
+    seg_clarity: float = 0.0
+    min_clarity: float = -1.0
+    quality_from: str = "coherence"
 
 
 CONTACT = ExtractionParams()
@@ -267,11 +283,24 @@ class FpstationExtractor(MinutiaeExtractor):
                               block=2 * int(round(16 * s)), step=int(round(16 * s)),
                               min_period=p.min_period * s, max_period=p.max_period * s)
         t["frequency"] = time.perf_counter() - t0
+        if p.seg_band > 0:
+            t0 = time.perf_counter()
+            ratio = band_ratio(img, period, p.seg_band_window * period)
+            mask = ridge_foreground(mask, ratio, p.seg_band, max(4, int(round(p.seg_block * s))))
+            t["segment"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         enhanced = enhance_foreground(img, theta, mask, period, n_bins=p.gabor_bins,
                                       sigma_across=p.gabor_across * period,
                                       sigma_along=p.gabor_along * period)
         t["enhance"] = time.perf_counter() - t0
+        clar = None
+        if p.clarity_sigma > 0:
+            t0 = time.perf_counter()
+            clar = ridge_clarity(img, enhanced, p.clarity_sigma * period)
+            if p.seg_clarity > 0:
+                mask = clear_foreground(mask, clar, p.seg_clarity,
+                                        max(4, int(round(p.seg_block * s))))
+            t["clarity"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         ridges = binarize(enhanced, mask, min_area=int(p.min_blob * s * s))
         skel = thin(ridges)
@@ -286,7 +315,11 @@ class FpstationExtractor(MinutiaeExtractor):
                                  "a fingerprint has (noise, text or a pattern that is not a finger)",
                           mask=mask if self.keep_maps else None)
         xy, kind, angle = self._minutiae(skel, cn, cand, dist, theta, coh, period, s, p)
-        q = pp.quality(xy, coh, dist, period)
+        if clar is not None and p.min_clarity > -1 and len(xy):
+            clear = clar[xy[:, 1], xy[:, 0]] >= p.min_clarity
+            xy, kind, angle = xy[clear], kind[clear], angle[clear]
+        local = clar if (clar is not None and p.quality_from == "clarity") else None
+        q = pp.quality(xy, coh, dist, period, clarity=local)
         if len(xy) > p.max_minutiae:
             best = np.argsort(-q, kind="stable")[:p.max_minutiae]
             xy, kind, angle, q = xy[best], kind[best], angle[best], q[best]

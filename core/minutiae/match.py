@@ -33,6 +33,8 @@ class MatchParams:
     spectral_candidates : candidate assignments for spectral matching (top local similarities).
     spectral_min_compat : an assignment joins the spectral solution only when its mean
         compatibility with the pairs already chosen is at least this.
+    quality_power : the relaxation starts from the local similarity times
+        (q_a q_b / 100^2)^(quality_power / 2), q the minutiae's ISO quality (0: quality unused).
     """
 
     min_np: int = 4
@@ -46,6 +48,8 @@ class MatchParams:
     spectral_candidates: int = 80
     spectral_min_compat: float = 0.3
     consolidation: str = "lss-r"
+    quality_power: float = 0.0
+    quality_select: float = 0.0
 
 
 DEFAULT_MATCH = MatchParams()
@@ -145,10 +149,19 @@ def relaxed_score(a: MCCTemplate, b: MCCTemplate, gamma: np.ndarray,
     na, nb = gamma.shape
     if na == 0 or nb == 0:
         return 0.0
-    r, c = initial_pairs(gamma, q.consolidation)
+    sel = gamma
+    if q.quality_select:
+        qa = a.minutiae[a.index, 4] / 100.0
+        qb = b.minutiae[b.index, 4] / 100.0
+        sel = gamma * np.maximum(qa[:, None] * qb[None, :], 1e-4) ** (q.quality_select / 2)
+    r, c = initial_pairs(sel, q.consolidation)
     if r.size == 0:
         return 0.0
     lam0 = gamma[r, c]
+    if q.quality_power:
+        qa = a.minutiae[a.index[r], 4] / 100.0
+        qb = b.minutiae[b.index[c], 4] / 100.0
+        lam0 = lam0 * np.maximum(qa * qb, 1e-4) ** (q.quality_power / 2)
     rho = compatibility(a, b, a.index[r], b.index[c], q)
     lam = lam0.copy()
     denom = max(len(r) - 1, 1)

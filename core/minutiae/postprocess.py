@@ -262,14 +262,17 @@ def facing_border(xy: np.ndarray, kind: np.ndarray, angle: np.ndarray, dist: np.
     return out
 
 
-def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, scale: float) -> np.ndarray:
-    """ISO-scale quality (0-100) from the local coherence and the distance to the border.
+def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, scale: float,
+            clarity: np.ndarray | None = None) -> np.ndarray:
+    """ISO-scale quality (0-100) from the local coherence (or clarity) and the border distance.
 
     Parameters
     ----------
     xy : (N, 2) int; coherence, dist : (H, W) maps; scale : a minutia ``3 * scale`` pixels or
         more from the border loses nothing for its position (the extractor passes the ridge
         period); nearer, its quality falls to half at the border.
+    clarity : optional (H, W) ridge clarity (:mod:`core.minutiae.clarity`): when given, the
+        local term is 100 x clarity instead of 100 sqrt(coherence).
 
     Returns
     -------
@@ -277,9 +280,12 @@ def quality(xy: np.ndarray, coherence: np.ndarray, dist: np.ndarray, scale: floa
     """
     if len(xy) == 0:
         return np.zeros(0, int)
-    c = coherence[xy[:, 1], xy[:, 0]]
+    if clarity is not None:
+        c = np.clip(clarity[xy[:, 1], xy[:, 0]], 0, 1)
+    else:
+        c = np.sqrt(coherence[xy[:, 1], xy[:, 0]])
     b = np.clip(dist[xy[:, 1], xy[:, 0]] / (3 * scale), 0, 1)
-    return np.clip(np.rint(100 * np.sqrt(c) * (0.5 + 0.5 * b)), 1, 100).astype(int)
+    return np.clip(np.rint(100 * c * (0.5 + 0.5 * b)), 1, 100).astype(int)
 
 
 def _nearest(xy: np.ndarray, pts: np.ndarray, radius: float) -> np.ndarray:

@@ -1,7 +1,9 @@
 """Foreground segmentation of a fingerprint image: where there are ridges.
 
 Local grey-level standard deviation over a block, a threshold relative to the image's own
-contrast, morphological clean-up, the largest component with its holes filled.
+contrast, morphological clean-up, the largest component with its holes filled; then, once the
+ridge period is known, the share of the local signal at ridge frequencies (:func:`band_ratio`)
+removes textured background (sensor noise, stripes, residue) that has contrast but no ridges.
 """
 from __future__ import annotations
 
@@ -103,3 +105,52 @@ def segment(img: np.ndarray, block: int = 16, threshold: float = 0.25,
     if prior is not None:
         mask &= prior
     return mask
+
+
+def band_ratio(img: np.ndarray, period: float, sigma: float, lo: float = 0.6,
+               hi: float = 1.6) -> np.ndarray:
+    """Share of the local signal energy at ridge frequencies.
+
+    The image, its local mean removed (Gaussian of 2 periods), is band-passed by an isotropic
+    annulus of spatial frequencies between ``lo / period`` and ``hi / period`` (one FFT); the
+    ratio of the local energies (Gaussian window ``sigma``) of the band-passed and of the
+    zero-mean image is near 1 on ridges of any orientation, and low on noise, grain and
+    stripes at other frequencies.
+
+    Parameters
+    ----------
+    img : (H, W) float32 normalised image; period : ridge period (pixels).
+    sigma : window of the local energies (pixels).
+    lo, hi : the band, in multiples of the ridge frequency.
+
+    Returns
+    -------
+    (H, W) float32 >= 0 (undefined, possibly large, where the image is flat: combine with a
+    contrast test).
+    """
+    x = img.astype(np.float32)
+    x = x - cv2.GaussianBlur(x, (0, 0), 2 * period)
+    h, w = x.shape
+    fy = np.fft.fftfreq(h)[:, None]
+    fx = np.fft.rfftfreq(w)[None, :]
+    r = np.hypot(fx, fy) * period
+    band = np.fft.irfft2(np.fft.rfft2(x) * ((r >= lo) & (r <= hi)), s=(h, w)).astype(np.float32)
+    blur = lambda a: cv2.GaussianBlur(a, (0, 0), sigma)  # noqa: E731
+    return blur(band * band) / np.maximum(blur(x * x), 1e-6)
+
+
+def ridge_foreground(mask: np.ndarray, ratio: np.ndarray, threshold: float,
+                     block: int) -> np.ndarray:
+    """``mask`` restricted to where :func:`band_ratio` exceeds ``threshold``, cleaned as in
+    :func:`segment` (close, open, largest component, holes filled).
+
+    Returns
+    -------
+    (H, W) bool, a subset of ``mask``; ``mask`` itself when nothing would be left.
+    """
+    keep = mask & (ratio > threshold)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (block | 1, block | 1))
+    k8 = cv2.morphologyEx(keep.astype(np.uint8), cv2.MORPH_CLOSE, kernel)
+    k8 = cv2.morphologyEx(k8, cv2.MORPH_OPEN, kernel)
+    out = largest_component(k8 > 0) & mask
+    return out if out.any() else mask
