@@ -14,7 +14,7 @@ from core.minutiae.detect import Candidates, branch_starts, crossing_number, det
 from core.minutiae.enhance import gabor_enhance, gabor_kernel
 from core.minutiae.frequency import block_periods, ridge_period
 from core.minutiae.orientation import orientation_field
-from core.minutiae.segmentation import local_std, normalise, segment
+from core.minutiae.segmentation import band_ratio, local_std, normalise, ridge_foreground, segment
 
 
 def ridges(shape=(128, 128), period=9.0, ridge_angle=0.0):
@@ -48,6 +48,24 @@ def test_segment_finds_the_ridge_patch_and_not_the_flat_background():
     inside = mask[50:150, 60:160].mean()
     assert inside > 0.8 and mask.sum() < 1.2 * 100 * 100   # spills at most ~block/4
     assert not segment(np.zeros((50, 50), np.float32)).any()
+
+
+@pytest.mark.parametrize("deg", [0, 50, 90, 140])
+def test_band_ratio_keeps_ridges_and_drops_textured_background(deg):
+    rng = np.random.default_rng(deg)
+    img = rng.normal(0, 1, (200, 240)).astype(np.float32)             # grain: contrast, no ridges
+    img[:, 200:] += 1.5 * np.cos(2 * np.pi * np.arange(40) / 3.0)       # fine stripes (3 px)
+    img[40:160, 40:160] = ridges((120, 120), 9.0, np.radians(deg)) \
+        + 0.3 * rng.normal(0, 1, (120, 120)).astype(np.float32)
+    r = band_ratio(img, 9.0, sigma=13.5)
+    assert np.median(r[60:140, 60:140]) > 0.7                         # ridges of any angle
+    assert np.median(r[170:, 10:190]) < 0.3 and np.median(r[10:190, 210:]) < 0.3
+    everything = np.ones(img.shape, bool)                              # a contrast mask fooled
+    fg = ridge_foreground(everything, r, 0.4, 16)
+    assert fg[100, 100] and not fg[185, 100] and not fg[100, 225]
+    assert 0.85 < fg[40:160, 40:160].mean() and fg.sum() < 1.15 * 120 * 120
+    # nothing above the threshold: the contrast mask is kept rather than emptied
+    assert np.array_equal(ridge_foreground(everything, np.zeros_like(r), 0.4, 16), everything)
 
 
 @pytest.mark.parametrize("deg", [0, 30, 60, 90, 135, 170])
