@@ -91,7 +91,7 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     for f in (101, 102, 103):
         for i in (1, 2, 3):
             (tmp_path / f"{f}_{i}.tif").symlink_to(DB1 / f"{f}_{i}.tif")
-    assert main(["eval", "fvc", "--root", str(tmp_path), "--json"]) == 0
+    assert main(["eval", "fvc", "--root", str(tmp_path), "--extractor", "fpstation", "--json"]) == 0
     out = capsys.readouterr()
     fig = json.loads(out.out)
     assert (fig["genuine"], fig["impostor"], fig["impostor_cross"]) == (9, 3, 27)
@@ -116,7 +116,8 @@ def test_eval_fvc_on_several_sets(tmp_path, capsys):
             for i in (1, 2):
                 (root / f"{f}_{i}.tif").symlink_to(folder / f"{f}_{i}.tif")
         roots.append(root)
-    argv = ["eval", "fvc", "--root", str(roots[0]), "--root", str(roots[1])]
+    argv = ["eval", "fvc", "--root", str(roots[0]), "--root", str(roots[1]), "--extractor",
+            "fpstation"]
     assert main(argv + ["--ppi", "500", "--ppi", "569", "--json"]) == 0
     fig = json.loads(capsys.readouterr().out)
     assert set(fig["sets"]) == {str(r) for r in roots}
