@@ -126,6 +126,7 @@ def run_set(root: Path, ppi: float, extractor, args, progress) -> dict:
 
     Times are wall-clock means (``*_ms_mean``) and process CPU-time means (``*_cpu_ms_mean``,
     less sensitive to other jobs on a shared machine); template_ms is the MCC cylinder build.
+    A combination of several extractors also gives each one's own figures (``by_extractor``).
     """
     groups = fvc_files(root)
     paths = [p for ps in groups.values() for p in ps]
@@ -149,13 +150,14 @@ def run_set(root: Path, ppi: float, extractor, args, progress) -> dict:
     q = replace(DEFAULT_MATCH, consolidation=args.score)
     other = replace(DEFAULT_MATCH, consolidation="lss-r" if args.score == "lsa-r" else "lsa-r")
     scores: dict[tuple[int, int], float] = {}
+    own: dict[tuple[int, int], list[float]] = {}       # each extractor's own score
     other_scores: dict[tuple[int, int], float] = {}
     match_ms, match_cpu = [], []
     for k, (a, b) in enumerate(todo):
         ta, tb = templates[a].templates, templates[b].templates
         t0, c0 = time.perf_counter(), time.process_time()
-        scores[(a, b)] = float(np.mean([match(x, y, correspondences=False, q=q).score
-                                        for x, y in zip(ta, tb)]))
+        own[(a, b)] = [match(x, y, correspondences=False, q=q).score for x, y in zip(ta, tb)]
+        scores[(a, b)] = float(np.mean(own[(a, b)]))
         match_ms.append(1000 * (time.perf_counter() - t0))
         match_cpu.append(1000 * (time.process_time() - c0))
         other_scores[(a, b)] = float(np.mean([relaxed_score(x, y, local_similarity(x, y), other)
@@ -169,11 +171,20 @@ def run_set(root: Path, ppi: float, extractor, args, progress) -> dict:
         spectral_ms.append(1000 * (time.perf_counter() - t0))
     sg, si, sc = ([scores[tuple(p)] for p in pairs] for pairs in (genuine, impostor, cross))
     og, oi, oc = ([other_scores[tuple(p)] for p in pairs] for pairs in (genuine, impostor, cross))
+    names = extractor.combination.extractors
+    by_extractor = {} if len(names) == 1 else {
+        n: {**error_rates(*([own[tuple(p)][j] for p in pairs]
+                            for pairs in (genuine, impostor, cross))),
+            "extract_ms_mean": float(np.mean([1000 * t.results[j].timings.get("total", 0.0)
+                                              for t in templates])),
+            "minutiae_mean": float(np.mean([len(t.results[j].minutiae) for t in templates]))}
+        for j, n in enumerate(names)}
     return {
         "root": str(root), "ppi": ppi, "extractor": extractor.combination.name,
         "fallback": extractor.combination.fallback, "score": args.score,
         **error_rates(sg, si, sc),
         other.consolidation: error_rates(og, oi, oc),
+        **({"by_extractor": by_extractor} if by_extractor else {}),
         "genuine": int(len(sg)), "impostor": int(len(si)), "impostor_cross": int(len(sc)),
         "extract_ms_mean": float(np.mean(ext_ms)), "template_ms_mean": float(np.mean(tpl_ms)),
         "match_ms_mean": float(np.mean(match_ms)),
