@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.minutiae.metrics import eer
 from core.templates import TemplateFormat, read_template
 from station.cli import main
 from station.evaluation.fvc import fvc_files, protocol_pairs
@@ -118,8 +119,16 @@ def test_eval_fvc_on_several_sets(tmp_path, capsys):
         roots.append(root)
     argv = ["eval", "fvc", "--root", str(roots[0]), "--root", str(roots[1]), "--extractor",
             "fpstation"]
-    assert main(argv + ["--ppi", "500", "--ppi", "569", "--json"]) == 0
+    scores = tmp_path / "scores.json"
+    assert main(argv + ["--ppi", "500", "--ppi", "569", "--scores-out", str(scores), "--json"]) == 0
     fig = json.loads(capsys.readouterr().out)
+    curves = json.loads(scores.read_text())
+    assert [c["set"] for c in curves] == [f"{tmp_path.name}/{r.name}" for r in roots]
+    for c, r in zip(curves, roots):
+        s = fig["sets"][str(r)]
+        assert c["extractor"] == "fpstation" and len(c["genuine"]) == s["genuine"]
+        assert len(c["impostor_cross"]) == s["impostor_cross"]
+        assert eer(c["genuine"], c["impostor_cross"]) == pytest.approx(s["eer_cross"])
     assert set(fig["sets"]) == {str(r) for r in roots}
     assert [fig["sets"][str(r)]["ppi"] for r in roots] == [500, 569]
     assert fig["eer_cross_mean"] == pytest.approx(
