@@ -46,6 +46,15 @@ class FusionStageResult:
     figures: dict = field(default_factory=dict)
     capture_ids: tuple = (None, None)
 
+    @property
+    def cloud(self):
+        """The fused cloud as a :class:`core.pointcloud.PointCloud` (None when not fused): what
+        the later stages (pose, contact and contactless registration) read from ``upstream``."""
+        if not self.fused or not self.ply:
+            return None
+        from core.io.pointcloud_io import parse_point_cloud
+        return parse_point_cloud(self.ply, "ply", name="the fused cloud")
+
 
 #: Decimals kept in the stored figures (mm, degrees): the last bits of Open3D's parallel sums vary
 #: from run to run, and a resumed run must store the same figures as an uninterrupted one.
