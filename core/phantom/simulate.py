@@ -11,10 +11,11 @@ import numpy as np
 
 from core.errors import InputError
 from core.finger import FingerKind
+from core.phantom.conditions import ContactConditions, conditions_from_name
 from core.phantom.contact import ContactSequence, simulate_rolling
 from core.phantom.pattern import RidgePattern, generate_ridge_pattern
-from core.phantom.photo import PHOTO_VIEWS, SimulatedPhoto, simulate_photo
-from core.phantom.scan import SCAN_SIDES, SimulatedScan, simulate_scan
+from core.phantom.photo import PHOTO_VIEWS, PhotoConditions, SimulatedPhoto, simulate_photo
+from core.phantom.scan import DEFAULT_SCAN_CONDITIONS, SCAN_SIDES, ScanConditions, SimulatedScan, simulate_scan
 from core.phantom.shape import FingerShape, sample_shape
 from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
 
@@ -23,7 +24,7 @@ __all__ = ["SimulationProfile", "FULL", "SMALL", "PhantomFinger", "simulate_fing
 
 #: Order of the child generators spawned from the seed (adding parts appends, never reorders).
 PART_NAMES = ("shape", "pattern", "relief", "scan-left", "scan-right", "photo-frontal", "photo-left",
-              "photo-right", "contact")
+              "photo-right", "contact", "contact-conditions")
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,9 @@ class PhantomFinger:
             "photos": [{"name": ph.name, "K": _json(ph.K), "pose": ph.pose.to_dict(), "P": _json(ph.P),
                         "size": [int(ph.rgb.shape[1]), int(ph.rgb.shape[0])],
                         "minutiae_px": _json(ph.minutiae_px), "minutiae_visible": _json(ph.minutiae_visible),
-                        "minutiae_direction": _json(ph.minutiae_direction)} for ph in self.photos],
+                        "minutiae_direction": _json(ph.minutiae_direction),
+                        **({"dist_coeffs": _json(ph.dist_coeffs), "conditions": ph.conditions.to_dict()}
+                           if ph.conditions is not None else {})} for ph in self.photos],
             "contact": {"ppi": c.ppi, "pressure": c.pressure, "frames": int(len(c.frames)),
                         "size": [int(c.frames.shape[2]), int(c.frames.shape[1])],
                         "sampled": _json(c.sampled), "roll_deg": _json(c.roll_deg),
@@ -187,8 +190,12 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY, shape_model: str = "ellipse",
-                    near_circular: bool = False) -> PhantomFinger:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY,
+                    scan_conditions: dict[str, ScanConditions] | None = None,
+                    shape_model: str = "ellipse", near_circular: bool = False,
+                    contact_conditions: ContactConditions | str | None = None,
+                    contact_model: str = "arclength",
+                    photo_conditions: PhotoConditions | None = None) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
     Parameters
@@ -201,8 +208,16 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
     minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
         1.0 is the pattern's natural density).
+    scan_conditions : per scan name, the :class:`core.phantom.scan.ScanConditions` of that scan
+        (missing names: the normal conditions); e.g. ``core.phantom.scan.HARD_SCAN_CONDITIONS``.
     shape_model : ``"ellipse"`` (default) or ``"realistic"`` (see :func:`phantom_surface`).
     near_circular : near-circular cross-sections (thickness ratio 0.96-1.0).
+    contact_conditions : skin and sensor conditions of the contact frames: a ContactConditions,
+        a preset name (core.phantom.conditions.PRESETS) or ``"realistic"`` (a mix drawn from the
+        seed's "contact-conditions" generator); None: the default frames.
+    contact_model : "arclength" (default) or "elastic" (core.phantom.elastic).
+    photo_conditions : harder photos (:class:`core.phantom.photo.PhotoConditions`, e.g.
+        ``HARD_PHOTOS``); None keeps the default photos.
 
     Returns
     -------
@@ -233,14 +248,21 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     scans = []
     for name in SCAN_SIDES:
         clock.start(name)
-        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm))
+        conditions = (scan_conditions or {}).get(name, DEFAULT_SCAN_CONDITIONS)
+        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm,
+                                   conditions=conditions))
     photos = []
     for name in PHOTO_VIEWS:
         clock.start(name)
-        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size))
+        photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size,
+                                     conditions=photo_conditions))
     clock.start("contact")
+    cond = contact_conditions
+    if isinstance(cond, str):
+        cond = conditions_from_name(cond, rngs["contact-conditions"])
     contact = simulate_rolling(surface, rngs["contact"], n_frames=profile.contact_frames, pressure=pressure,
-                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm)
+                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm,
+                               conditions=cond, contact_model=contact_model)
     clock.stop()
     return PhantomFinger(int(seed), kind, profile, shape, pattern, surface, relief, minutiae,
                          tuple(scans), tuple(photos), contact, timings, cpu)
