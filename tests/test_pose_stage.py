@@ -98,6 +98,12 @@ def test_compute_uses_the_fused_cloud_when_fusion_gave_one():
     assert _residual_deg(_true_pose("scan-left"), result.normalisation.pose.rotation).max() < 0.5
     # fused: both flanks seen, so the roll comes from the breadth and is confident
     assert result.normalisation.roll_method == "breadth"
+    # the fusion stage's own result offers the cloud itself (FusionStageResult.cloud)
+    from core.io.pointcloud_io import parse_point_cloud
+    as_cloud = SimpleNamespace(fused=True, ply=None, cloud=parse_point_cloud(fusion.ply, "ply"),
+                               capture_ids=fusion.capture_ids)
+    again = stage.compute(_inputs(), {"fusion": as_cloud}, _progress)
+    assert again.source == "fusion" and len(again.cloud) == len(result.cloud)
     single = stage.compute(_inputs(), {}, _progress)
     assert single.source == "scan-left" and len(single.cloud) < 40_000
     assert result.normalisation.roll_confidence > single.normalisation.roll_confidence

@@ -132,12 +132,15 @@ def store_declined(database, finger_id: int, error: Exception, *, session_id: in
 # ---- the pipeline runner's interface (station.pipeline) ----------------------------------------
 
 def _fused_cloud(fusion) -> PointCloud | None:
-    """The fused cloud of the fusion stage's result (its ``ply`` bytes or a ``fused`` cloud)."""
+    """The fused cloud of the fusion stage's result: its ``cloud`` (FusionStageResult), else a
+    ``fused`` PointCloud, else its ``ply`` bytes when it ``fused``; None without one."""
     if fusion is None:
         return None
+    for name in ("cloud", "fused"):
+        cloud = getattr(fusion, name, None)
+        if isinstance(cloud, PointCloud):
+            return cloud
     cloud = getattr(fusion, "fused", None)
-    if isinstance(cloud, PointCloud):
-        return cloud
     ply = getattr(fusion, "ply", None)
     if cloud and ply:
         from core.io.pointcloud_io import parse_point_cloud
