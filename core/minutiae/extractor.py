@@ -113,6 +113,7 @@ class ExtractionParams:
 CONTACT = ExtractionParams()
 UNWRAPPED_3D = replace(CONTACT, ridges_dark=False, use_image_mask=True, border=5.0)
 CONTACTLESS = replace(CONTACT, seg_threshold=0.2, min_coherence=0.2)
+
 # Contact prints also drop textured background by the ridge-band share (chosen on the six FVC
 # sets, docs/pipeline/minutiae.md). The two sets above keep seg_band 0: it cost recall on the
 # phantom's unwrapped scans (fpstation eval extract) and is not measured on contactless photos.
