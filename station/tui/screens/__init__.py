@@ -1,0 +1,1 @@
+"""The station's screens: start, subject, capture, processing, results, summary, help, modals."""

@@ -1,0 +1,1 @@
+"""Display widgets of the station TUI (they render state, they own none)."""

@@ -1,0 +1,76 @@
+"""Processing progress: one row per finger, one progress bar per pipeline stage with its state
+("not available (issue 12)", "declined: ...", "stored by an earlier run")."""
+from __future__ import annotations
+
+from rich.text import Text
+from textual.app import ComposeResult
+from textual.containers import Horizontal, Vertical
+from textual.widgets import Label, ProgressBar
+
+from station.pipeline import FingerState, StageInfo, StageState
+from station.tui.state import finger_label
+
+__all__ = ["FingerProgress", "STAGE_STATE_STYLE"]
+
+STAGE_STATE_STYLE = {
+    StageState.UNAVAILABLE: "dim", StageState.QUEUED: "", StageState.RUNNING: "cyan",
+    StageState.STORING: "cyan", StageState.DONE: "green", StageState.STORED: "green",
+    StageState.DECLINED: "yellow", StageState.SKIPPED: "yellow", StageState.FAILED: "bold red",
+    StageState.CANCELLED: "yellow"}
+
+
+class StageCell(Vertical):
+    """One stage of one finger: name, state (or its note) and a progress bar."""
+
+    DEFAULT_CSS = """
+    StageCell { width: 1fr; height: 3; padding: 0 1 0 0; }
+    StageCell > Label { width: 100%; }
+    StageCell > ProgressBar { width: 100%; }
+    StageCell > ProgressBar > Bar { width: 1fr; }
+    """
+
+    def __init__(self, info: StageInfo, **kwargs):
+        super().__init__(**kwargs)
+        self.info = info
+
+    def compose(self) -> ComposeResult:
+        yield Label(self.info.name, classes="stage-name")
+        yield Label("", classes="stage-state")
+        yield ProgressBar(total=1.0, show_eta=False, show_percentage=False)
+
+    def show(self, state: str, progress: float, message: str) -> None:
+        text = Text(state, STAGE_STATE_STYLE.get(state, ""))
+        detail = message if state != StageState.RUNNING else (message or "")
+        if detail:
+            text.append(f" {detail}", "dim")
+        self.query_one(".stage-state", Label).update(text)
+        bar = self.query_one(ProgressBar)
+        done = 1.0 if state in StageState.GOOD else (0.0 if state == StageState.QUEUED
+                                                       else float(progress or 0.0))
+        bar.update(progress=min(1.0, max(0.0, done)))
+        self.set_class(state == StageState.UNAVAILABLE, "-unavailable")
+
+
+class FingerProgress(Horizontal):
+    """A finger's label and one :class:`StageCell` per stage of the runner."""
+
+    DEFAULT_CSS = """
+    FingerProgress { height: 4; border-bottom: solid $primary-background; }
+    FingerProgress > .finger-name { width: 20; padding: 1 1 0 0; text-style: bold; }
+    """
+
+    def __init__(self, position: int, infos: list[StageInfo], **kwargs):
+        super().__init__(**kwargs)
+        self.position = position
+        self.infos = infos
+
+    def compose(self) -> ComposeResult:
+        yield Label(finger_label(self.position), classes="finger-name")
+        for info in self.infos:
+            yield StageCell(info, id=f"stage-{info.key}")
+
+    def show(self, finger: FingerState) -> None:
+        for key, state, progress, message in finger.stages:
+            cells = self.query(f"#stage-{key}")
+            if cells:
+                cells.first(StageCell).show(state, progress, message)
