@@ -16,6 +16,7 @@ from typing import Iterable
 from textual import work
 from textual.app import App, SystemCommand
 from textual.binding import Binding
+from textual.css.query import NoMatches
 from textual.screen import Screen
 from textual.worker import Worker, WorkerState
 
@@ -210,12 +211,15 @@ class StationApp(App):
     # -- drawing --------------------------------------------------------------------------
 
     def _redraw(self, changed: frozenset[str]) -> None:
-        if not changed:
+        if not changed or self._closed:
             return
         for screen in reversed(self.screen_stack):
             if isinstance(screen, StationScreen):
                 if screen.is_mounted:
-                    screen.render_state(self.state, changed)
+                    try:
+                        screen.render_state(self.state, changed)
+                    except NoMatches:      # the screen is being built or taken down
+                        pass
                 break
 
     def _problem(self, title: str, text: str) -> None:
@@ -269,14 +273,8 @@ class StationApp(App):
         elif isinstance(note, notes.SessionStarted):
             self._submitted.clear()
             if note.resumed:
-                for p in note.snapshot.fingers:
-                    if note.snapshot.finger_complete(p):
-                        self._submit(note.folder, p)
+                self._resubmit(note.folder)
         elif isinstance(note, notes.CaptureAcknowledged):
-            req = note.request
-            if req.is_retake and req.position in self._submitted \
-                    and note.snapshot.finger_complete(req.position):
-                self._submit(self.state.session.folder, req.position)   # processed again
             self._replay_next()
         elif isinstance(note, notes.StepSkipped):
             self._replay_next()
@@ -323,6 +321,19 @@ class StationApp(App):
         job = self.runner.submit(folder, position)
         self._submitted[int(position)] = job
         self._redraw(self.state.set_processing(position, job, self.runner.job_state(job)))
+
+    def _resubmit(self, folder: Path) -> None:
+        """A resumed session: every finished finger goes to the runner again (stages already
+        stored by the earlier run show as stored and are not run again)."""
+        if self.runner is None:
+            return
+        from station.headless import process_session
+        changed = frozenset()
+        for job in process_session(self.runner, folder):
+            finger = self.runner.job_state(job)
+            self._submitted[finger.position] = job
+            changed |= self.state.set_processing(finger.position, job, finger)
+        self._redraw(changed)
 
     def action_cancel_processing(self) -> None:
         active = self.state.processing_active()

@@ -28,6 +28,9 @@ PARTS = ("devices", "session", "protocol", "capture", "processing", "phone", "re
 
 FINAL_STATES = StageState.FINAL
 
+#: Roles whose busy/ready flapping (short polling waits) is not shown.
+QUIET_BUSY = frozenset({"trigger", "phone"})
+
 #: How many device events and upload rejections the state keeps.
 HISTORY = 50
 
@@ -85,6 +88,8 @@ class CaptureView:
     quality: Any = None
     preview: Any = None
     capture_ids: tuple[str, ...] = ()
+    #: The controller has asked the device (False between the key press and that moment).
+    started: bool = False
 
     @property
     def busy(self) -> bool:
@@ -208,6 +213,12 @@ class StationState:
     def _device_changed(self, n: notes.DeviceChanged) -> frozenset[str]:
         old = self.devices.get(n.role)
         state = getattr(n.state, "value", str(n.state))
+        if n.role in QUIET_BUSY and n.event == "state" and state in ("busy", "ready"):
+            # the pedal and the phone are "busy" for each short wait of the station's polling
+            # loop: shown as ready, and no redraw for each slice
+            if old is not None and old.state == "ready":
+                return frozenset()
+            state = "ready"
         if old is not None:
             problem = n.reason if n.event == "lost" or state == "error" else \
                 ("" if state in ("ready", "busy") else old.problem)
@@ -232,11 +243,11 @@ class StationState:
         return self._touch("session", "protocol", "capture", "processing", "results", "export")
 
     def _capture_started(self, n: notes.CaptureStarted) -> frozenset[str]:
-        self.capture = CaptureView("capturing", n.request)
+        self.capture = CaptureView("capturing", n.request, started=True)
         return self._touch("capture")
 
     def _capture_waiting(self, n: notes.CaptureWaiting) -> frozenset[str]:
-        self.capture = CaptureView("waiting", n.request, n.message)
+        self.capture = CaptureView("waiting", n.request, n.message, started=True)
         return self._touch("capture")
 
     def _capture_retry(self, n: notes.CaptureRetry) -> frozenset[str]:

@@ -2,6 +2,7 @@
 quality verdict), its processing, and the export of the subject's records."""
 from __future__ import annotations
 
+from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 from textual.app import ComposeResult
@@ -77,11 +78,13 @@ class SummaryScreen(StationScreen):
         for step in STEP_NAMES:
             table.add_column(step)
         table.add_column("processing")
+        skips: list[tuple[int, str, str]] = []
         for p in snap.fingers:
             cells = []
             for view in snap.finger_steps(p):
                 if view.status.value == "skipped":
-                    cells.append(Text(f"skipped: {view.reason or '?'}", "yellow"))
+                    cells.append(Text("skipped", "yellow"))
+                    skips.append((p, view.step, view.reason or "no reason recorded"))
                     continue
                 if view.status.value == "pending":
                     cells.append(Text("pending", "dim"))
@@ -103,5 +106,12 @@ class SummaryScreen(StationScreen):
                 proc = Text(f"{good}/{avail} stages" + ("" if finger.finished else " …"),
                             "green" if finger.finished else "cyan")
             table.add_row(finger_label(p), *cells, proc)
-        self.query_one("#summary-table", Static).update(table)
+        if skips:
+            reasons = Text("Skipped:", "bold")
+            for p, step, reason in skips:
+                reasons.append(f"\n  {finger_label(p)} {step}: ")
+                reasons.append(reason, "yellow")
+            self.query_one("#summary-table", Static).update(Group(table, reasons))
+        else:
+            self.query_one("#summary-table", Static).update(table)
         self.query_one("#summary-export", Static).update(Text(state.export_text or ""))

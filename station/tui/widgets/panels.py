@@ -48,8 +48,7 @@ class DeviceTable(DataTable):
 
 
 def _shown_state(role: str, state: str) -> str:
-    """A pedal is busy whenever the station listens to it: say so."""
-    return "listening" if role == "trigger" and state == "busy" else state
+    return state
 
 
 class DeviceStrip(Static):
