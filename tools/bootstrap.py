@@ -21,6 +21,8 @@ STAMP = VENV / ".fpstation-installed"
 # libusb-1.0 is also shipped by the `libusb-package` wheel, which fpstation falls back on
 # (see docs/install.md), so a non-root machine still works.
 APT_PACKAGES = {"libusb-1.0-0": "usb-1.0"}
+# Programs the tests use (the station's terminal smoke test runs it in tmux), by command name.
+APT_TOOLS = {"tmux": "tmux"}
 
 
 def say(msg: str) -> None:
@@ -29,11 +31,13 @@ def say(msg: str) -> None:
 
 def ensure_system_libraries() -> None:
     missing = [pkg for pkg, lib in APT_PACKAGES.items() if ctypes.util.find_library(lib) is None]
+    missing += [pkg for pkg, exe in APT_TOOLS.items() if shutil.which(exe) is None]
     if not missing:
         return
     if os.name != "posix" or os.geteuid() != 0 or shutil.which("apt-get") is None:
-        say(f"system libraries {missing} not found and cannot be installed here (not root, or no "
-            "apt-get); the pip-installed libusb-package is used instead")
+        say(f"system packages {missing} not found and cannot be installed here (not root, or no "
+            "apt-get); the pip-installed libusb-package is used instead, and the tests that need "
+            "tmux are skipped")
         return
     say(f"installing system packages: {' '.join(missing)}")
     env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
