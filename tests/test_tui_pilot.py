@@ -7,8 +7,6 @@ from __future__ import annotations
 import asyncio
 import threading
 
-import pytest
-
 from core.capture import CaptureModality
 from core.session import read_session
 from station.capture import CaptureStarted

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from station.commands.db import add_database_arguments
 
-__all__ = ["register", "run", "preload_preview"]
+__all__ = ["register", "run", "parse_fingers", "preload_preview"]
 
 
 def register(sub) -> None:
@@ -30,16 +30,35 @@ def register(sub) -> None:
     p.add_argument("--preview", default="auto", choices=("auto", "halfcell", "unicode", "none"),
                    help="how capture previews are drawn (default auto: Sixel or Kitty graphics "
                         "where the terminal has them, else coloured half cells)")
+    p.add_argument("--fingers", default=None, metavar="LIST",
+                   help="fingers selected by default on the subject screen, ISO positions "
+                        "(e.g. 2,7; default all ten)")
     p.add_argument("--roll-frames", type=int, default=80,
                    help="frames asked for one rolling sequence (eight are sampled; default 80)")
     p.set_defaults(func=run)
+
+
+def parse_fingers(text: str | None) -> tuple[int, ...] | None:
+    """``"2,7"`` -> (2, 7); None stays None (all ten)."""
+    from station.errors import UsageError
+    if text is None:
+        return None
+    try:
+        fingers = tuple(sorted({int(part) for part in text.split(",") if part.strip()}))
+    except ValueError:
+        raise UsageError(f"--fingers {text!r}: give ISO positions 1..10 separated by commas, "
+                         "e.g. 2,7") from None
+    if not fingers or not all(1 <= p <= 10 for p in fingers):
+        raise UsageError(f"--fingers {text!r}: give ISO positions 1..10, e.g. 2,7")
+    return fingers
 
 
 def preload_preview(kind: str) -> None:
     """textual-image asks the terminal what it can draw when it is first imported; that must
     happen before Textual takes the terminal over."""
     if kind == "auto":
-        import textual_image.widget  # noqa: F401
+        import importlib
+        importlib.import_module("textual_image.widget")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     config = TuiConfig(devices=station, database=args.db, data_dir=args.data_dir,
                        sessions_root=args.sessions, operator=args.operator,
                        config_source=station.source, workers=args.workers,
-                       preview=args.preview, roll_frames=args.roll_frames)
+                       preview=args.preview, roll_frames=args.roll_frames,
+                       fingers=parse_fingers(args.fingers))
     preload_preview(args.preview)
     app = make_app(config)
     app.run()

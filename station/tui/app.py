@@ -76,7 +76,8 @@ class StationApp(App):
         self.controller: CaptureController | None = None
         self.runner: PipelineRunner | None = None
         self.database = None
-        self.stage_infos = stage_infos(config.stages or STAGE_ORDER)
+        self.stages = config.stages if config.stages is not None else STAGE_ORDER
+        self.stage_infos = stage_infos(self.stages)
         self.workers_count = config.workers
         if config.sessions_root is not None:
             self.sessions_root = Path(config.sessions_root)
@@ -84,7 +85,7 @@ class StationApp(App):
             from core.paths import user_folder
             self.sessions_root = user_folder("data") / "sessions"
         self._stop = threading.Event()
-        self._closed = False
+        self._station_closed = False
         self._submitted: dict[int, int] = {}
         self._loading: set[int] = set()
         self._replay_done: set[tuple[int, str]] = set()
@@ -121,11 +122,11 @@ class StationApp(App):
 
     def _on_controller_thread(self, note) -> None:
         """Controller callback (any thread): hand the notification to the UI's thread."""
-        if not self._closed:
+        if not self._station_closed:
             self.post_message(ControllerNote(note))
 
     def _on_runner_thread(self, event) -> None:
-        if not self._closed:
+        if not self._station_closed:
             self.post_message(StageNote(event))
 
     @work(thread=True, group="station", exit_on_error=False)
@@ -144,11 +145,11 @@ class StationApp(App):
             self.database = connect(self.config.database, self.config.data_dir)
             url = self.database.url if hasattr(self.database, "url") else str(self.config.database)
             self.runner = PipelineRunner(self.database, workers=self.config.workers,
-                                         stages=self.config.stages or STAGE_ORDER)
+                                         stages=self.stages)
             self.runner.subscribe(self._on_runner_thread)
         except FpstationError as exc:
             problem = ("The database cannot be opened", str(exc))
-        if self._closed:
+        if self._station_closed:
             return
         self.post_message(StationOpened(devices, phone_url, _redact(url)))
         if problem:
@@ -176,9 +177,9 @@ class StationApp(App):
     def shutdown(self) -> None:
         """Stop the pedal thread, close the devices (the session stays resumable), stop the
         runner (stages not finished run again on resume) and the database. Blocks."""
-        if self._closed:
+        if self._station_closed:
             return
-        self._closed = True
+        self._station_closed = True
         self._stop.set()
         if self.controller is not None:
             self.controller.cancel()
@@ -190,7 +191,7 @@ class StationApp(App):
 
     async def action_quit(self) -> None:
         active = self.state.processing_active()
-        if active and not self._closed:
+        if active and not self._station_closed:
             names = ", ".join(finger_label(p) for p in active)
             self.push_screen(ConfirmModal(
                 "Processing is still running",
@@ -211,7 +212,7 @@ class StationApp(App):
     # -- drawing --------------------------------------------------------------------------
 
     def _redraw(self, changed: frozenset[str]) -> None:
-        if not changed or self._closed:
+        if not changed or self._station_closed:
             return
         for screen in reversed(self.screen_stack):
             if isinstance(screen, StationScreen):
@@ -256,7 +257,7 @@ class StationApp(App):
 
     @work(thread=True, group="devices", exclusive=True, exit_on_error=False)
     def refresh_devices(self) -> None:
-        if self.controller is None or self._closed:
+        if self.controller is None or self._station_closed:
             return
         try:
             statuses = self.controller.device_states()

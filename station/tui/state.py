@@ -339,8 +339,11 @@ class StationState:
 def _device_view(status) -> DeviceView:
     ident = status.identity
     identity = f"{ident.model} #{ident.serial}" if ident is not None else ""
-    return DeviceView(status.role, status.url, getattr(status.state, "value", str(status.state)),
-                      identity, int(status.attempts or 0), status.last_error or "")
+    state = getattr(status.state, "value", str(status.state))
+    if status.role in QUIET_BUSY and state == "busy":
+        state = "ready"
+    return DeviceView(status.role, status.url, state, identity, int(status.attempts or 0),
+                      status.last_error or "")
 
 
 _HANDLERS: dict[type, Callable[[StationState, Any], frozenset[str]]] = {

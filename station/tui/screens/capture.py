@@ -6,7 +6,7 @@ from __future__ import annotations
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
-from textual.containers import Horizontal, Vertical, VerticalScroll
+from textual.containers import Horizontal, VerticalScroll
 from textual.widgets import Footer, Header, Label, ProgressBar, Static
 
 from core.capture import CaptureModality
@@ -30,6 +30,26 @@ PHASE_TEXT = {
 }
 
 
+def processing_line(state: StationState) -> Text:
+    """Where the background processing stands, in a few words per finger."""
+    if not state.processing:
+        return Text("")
+    text = Text("Processing (F4)", "bold")
+    for position, finger in sorted(state.processing.items()):
+        running = [(k, p) for k, s, p, _m in finger.stages if s in ("running", "storing")]
+        if finger.finished:
+            failed = [k for k, s, _p, _m in finger.stages if s == "failed"]
+            word, style = ("failed: " + ", ".join(failed), "red") if failed else ("done", "green")
+        elif running:
+            key, progress = running[0]
+            word, style = f"{key} {progress:.0%}", "cyan"
+        else:
+            word, style = "queued", ""
+        text.append(f"\n{finger_label(position)} ")
+        text.append(word, style)
+    return text
+
+
 class CaptureScreen(StationScreen):
     """One protocol step at a time; the pedal (or Space) captures."""
 
@@ -46,11 +66,12 @@ class CaptureScreen(StationScreen):
     DEFAULT_CSS = """
     CaptureScreen #capture-head { height: 1; padding: 0 1; background: $boost; }
     CaptureScreen #capture-body { height: 1fr; }
-    CaptureScreen #capture-left { width: 32; padding: 0 1; border-right: solid $primary-background; }
+    CaptureScreen #capture-left { width: 30; padding: 0 1; border-right: solid $primary-background; }
     CaptureScreen #capture-middle { width: 1fr; padding: 0 1; }
-    CaptureScreen #capture-right { width: 54; padding: 0 1; border-left: solid $primary-background; }
+    CaptureScreen #capture-right { width: 60; padding: 0 1; border-left: solid $primary-background; }
     CaptureScreen .section { text-style: bold; margin-top: 1; }
     CaptureScreen #overview { margin-top: 1; }
+    CaptureScreen #processing-line { margin-top: 1; }
     CaptureScreen #transfer { margin: 0 0 1 0; }
     CaptureScreen #transfer Bar { width: 1fr; }
     CaptureScreen #phone { height: auto; }
@@ -64,6 +85,7 @@ class CaptureScreen(StationScreen):
             with VerticalScroll(id="capture-left"):
                 yield StepList(id="steps")
                 yield FingerOverview(id="overview")
+                yield Static(id="processing-line")
             with VerticalScroll(id="capture-middle"):
                 yield Label("Operator", classes="section")
                 yield Static(id="instruction-operator")
@@ -119,6 +141,8 @@ class CaptureScreen(StationScreen):
             self.query_one(Preview).show(preview, caption)
         if changed & {"devices"}:
             self.query_one(DeviceStrip).show(state)
+        if changed & {"processing", "session"}:
+            self.query_one("#processing-line", Static).update(processing_line(state))
         if changed & {"phone", "capture", "protocol"}:
             phone = self.query_one(PhoneLink)
             wants = state.wants_phone()

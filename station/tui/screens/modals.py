@@ -31,13 +31,14 @@ MODAL_CSS = """
 
 
 def _first_sentence(text: str) -> str:
-    """One sentence: what to do (long library messages are cut at their first full stop)."""
+    """One sentence saying what to do: a message's first sentence (our messages put what to
+    do after a semicolon in the same sentence), capitalised, with its full stop."""
     text = " ".join(str(text).split())
-    for stop in (". ", "; "):
-        head, sep, _rest = text.partition(stop)
-        if sep and len(head) > 20:
-            return head + "."
-    return text if text.endswith(".") else text + "."
+    head, sep, _rest = text.partition(". ")
+    if sep and len(head) > 20:
+        text = head
+    text = text[:1].upper() + text[1:]
+    return text if text.endswith((".", "!", "?")) else text + "."
 
 
 class ErrorModal(ModalScreen[None]):

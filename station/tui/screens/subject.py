@@ -46,7 +46,8 @@ class SubjectScreen(StationScreen):
     BINDINGS = [
         Binding("escape", "app.show('start')", "Back"),
         Binding("ctrl+s", "start", "Start capture"),
-        Binding("ctrl+a", "all_fingers", "All fingers"),
+        Binding("ctrl+t", "consent", "Consent given"),
+        Binding("ctrl+g", "all_fingers", "All fingers"),
     ]
 
     DEFAULT_CSS = """
@@ -106,6 +107,11 @@ class SubjectScreen(StationScreen):
         if not fingers:
             return None, "Choose at least one finger."
         return SubjectChoice(pseudonym, consent, fingers), None
+
+    def action_consent(self) -> None:
+        """Tick (or untick) the consent box from anywhere on the form."""
+        box = self.query_one("#consent", Checkbox)
+        box.value = not box.value
 
     def action_all_fingers(self) -> None:
         self.query_one("#fingers", SelectionList).select_all()

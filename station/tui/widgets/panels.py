@@ -82,7 +82,7 @@ class DeviceEvents(Static):
             style = "bold red" if ev.event == "lost" else "green"
             text.append(f"{ev.at}  {ROLE_TITLES.get(ev.role, ev.role)} ")
             text.append(ev.event, style)
-            if ev.reason:
+            if ev.reason and ev.reason != ev.event:
                 text.append(f": {ev.reason}"[:90], "dim")
         self.update(text)
 
@@ -95,21 +95,18 @@ class StepList(Static):
             self.update("")
             return
         cursor = snap.cursor
-        table = Table.grid(padding=(0, 1))
-        table.add_column(width=1)
-        table.add_column()
-        table.add_column(justify="right")
+        text = Text(finger_label(position), "bold")
         for view in snap.finger_steps(position):
             mark, style = STEP_MARK[view.status.value]
             if cursor is not None and cursor.position == position and cursor.step == view.step:
                 mark, style = "▶", "bold cyan"
-            tries = f"×{view.attempts}" if view.attempts > 1 else ""
-            label = Text(view.step, style)
+            text.append(f"\n{mark} ", style)
+            text.append(view.step, style)
+            if view.attempts > 1:
+                text.append(f" ×{view.attempts}")
             if view.reason:
-                label.append(f" ({view.reason})", "yellow")
-            table.add_row(Text(mark, style), label, tries)
-        title = Text(finger_label(position), "bold")
-        self.update(_stack(title, table))
+                text.append(f"\n   {view.reason}", "yellow")
+        self.update(text)
 
 
 def _stack(*renderables):

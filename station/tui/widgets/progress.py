@@ -19,14 +19,20 @@ STAGE_STATE_STYLE = {
     StageState.CANCELLED: "yellow"}
 
 
+#: What a stage cell says for a state (the runner's message follows where there is one).
+STATE_TEXT = {StageState.UNAVAILABLE: "", StageState.STORED: "stored (earlier run)"}
+
+
 class StageCell(Vertical):
     """One stage of one finger: name, state (or its note) and a progress bar."""
 
     DEFAULT_CSS = """
     StageCell { width: 1fr; height: 3; padding: 0 1 0 0; }
-    StageCell > Label { width: 100%; }
+    StageCell > Label { width: 100%; text-wrap: nowrap; text-overflow: ellipsis; }
+    StageCell > .stage-name { text-style: bold; }
     StageCell > ProgressBar { width: 100%; }
     StageCell > ProgressBar > Bar { width: 1fr; }
+    StageCell.-unavailable > ProgressBar { display: none; }
     """
 
     def __init__(self, info: StageInfo, **kwargs):
@@ -39,10 +45,11 @@ class StageCell(Vertical):
         yield ProgressBar(total=1.0, show_eta=False, show_percentage=False)
 
     def show(self, state: str, progress: float, message: str) -> None:
-        text = Text(state, STAGE_STATE_STYLE.get(state, ""))
-        detail = message if state != StageState.RUNNING else (message or "")
-        if detail:
-            text.append(f" {detail}", "dim")
+        word = STATE_TEXT.get(state, state)
+        text = Text(word, STAGE_STATE_STYLE.get(state, ""))
+        if message and state not in (StageState.STORED,):
+            text.append((" " if word else "") + message,
+                        "dim" if word else STAGE_STATE_STYLE.get(state, ""))
         self.query_one(".stage-state", Label).update(text)
         bar = self.query_one(ProgressBar)
         done = 1.0 if state in StageState.GOOD else (0.0 if state == StageState.QUEUED
