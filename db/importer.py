@@ -6,13 +6,14 @@ a killed import leaves a resumable session, never a row naming a missing file (d
 from __future__ import annotations
 
 import os
+import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from sqlalchemy import delete, insert, select, update
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import DBAPIError, IntegrityError
 
 from core.capture import sha256_bytes
 from core.errors import SessionError
@@ -20,7 +21,7 @@ from core.finger import FingerPosition
 from core.session import MANIFEST_NAME, Session, read_session
 from db.blobstore import BlobStore, crash_point
 from db.engine import Database
-from db.errors import DatabaseError
+from db.errors import DatabaseError, WriteConflictError
 from db.models import (Artifact, Blob, CaptureRecord, EnrollmentSession, Finger, PendingBlob,
                        PipelineRun, Result, SessionFile, Subject, utc_now)
 
@@ -75,17 +76,53 @@ def insert_ignore(session, database: Database, table, rows: list[dict], keys: li
             session.execute(insert(table), row)
 
 
-def _retrying(action: Callable[[], Any], attempts: int = 5):
-    """Run a unit of work again when a concurrent writer made it conflict (PostgreSQL races)."""
+#: SQLSTATEs of a transaction the server rolled back to resolve a conflict between writers:
+#: deadlock detected, serialization failure. Retried; so is a unique violation (23505), which a
+#: concurrent insert of the same subject, finger or blob causes.
+RETRY_SQLSTATES = frozenset({"40P01", "40001"})
+UNIQUE_VIOLATION = "23505"
+RETRY_ATTEMPTS = 5
+#: First wait before a retry, seconds; doubled each time, with jitter (so that two writers that
+#: deadlocked do not meet again at once).
+RETRY_BACKOFF_S = 0.05
+
+
+def sqlstate(exc: BaseException) -> str | None:
+    """The SQLSTATE of a database error (psycopg 3 ``sqlstate``, psycopg 2 ``pgcode``), if any."""
+    orig = getattr(exc, "orig", None)
+    return getattr(orig, "sqlstate", None) or getattr(orig, "pgcode", None)
+
+
+def _conflict(exc: DBAPIError) -> bool:
+    code = sqlstate(exc)
+    if isinstance(exc, IntegrityError):
+        return code is None or code == UNIQUE_VIOLATION  # backends without SQLSTATE: retry too
+    return code in RETRY_SQLSTATES
+
+
+def _retrying(action: Callable[[], Any], attempts: int = RETRY_ATTEMPTS,
+              backoff_s: float = RETRY_BACKOFF_S, sleep: Callable[[float], None] = time.sleep):
+    """Run a unit of work again when a concurrent writer made it conflict (by SQLSTATE: see
+    :data:`RETRY_SQLSTATES`), waiting a little longer each time.
+
+    Raises
+    ------
+    WriteConflictError
+        Still conflicting after ``attempts`` tries.
+    """
     for attempt in range(attempts):
         try:
             return action()
-        except IntegrityError:
+        except DBAPIError as exc:
+            if not _conflict(exc):
+                raise
             if attempt == attempts - 1:
-                raise
-        except OperationalError as exc:
-            if "deadlock" not in str(exc).lower() or attempt == attempts - 1:
-                raise
+                first = (str(exc.orig).strip().splitlines() or [type(exc.orig).__name__])[0]
+                raise WriteConflictError(
+                    f"gave up after {attempts} attempts: concurrent writers kept conflicting "
+                    f"(SQLSTATE {sqlstate(exc) or 'unknown'}: {first}); nothing of this unit of "
+                    "work was kept; run the command again") from exc
+            sleep(backoff_s * 2 ** attempt * (0.5 + random.random()))
 
 
 def _lock_session_row(s, database: Database, session_id: int) -> EnrollmentSession:
@@ -193,8 +230,7 @@ def import_session(database: Database, folder: str | os.PathLike, *,
             return existing.id, state
 
     session_id, state = _retrying(begin)
-    if state == "already-imported":
-        say(f"session {m.session_id} is already imported; nothing to do")
+    if state == "already-imported":  # the caller reports the outcome (ImportResult.status)
         return ImportResult(m.session_id, state, len(plan.captures), 0, 0, plan.subject)
     crash_point("claimed")
 
@@ -232,7 +268,6 @@ def import_session(database: Database, folder: str | os.PathLike, *,
 
     final = _retrying(finish)
     crash_point("committed")
-    say(f"session {m.session_id}: {len(plan.captures)} captures {final}")
     return ImportResult(m.session_id, final, len(plan.captures), written, nbytes, plan.subject,
                         timing["rows"], timing["seconds"])
 
@@ -408,77 +443,30 @@ def is_export(folder: str | os.PathLike) -> bool:
     return (Path(folder) / "export.json").is_file()
 
 
+def folder_kind(folder: str | os.PathLike) -> str:
+    """``"session"`` or ``"export"``: what an import folder holds (its ``session.json`` or its
+    ``export.json``).
 
-# --------------------------------------------------------------------------------------------
-# Stage 2 for stored scans: the generic unwrapped image of each scan (for the export's templates)
-# --------------------------------------------------------------------------------------------
-
-UNWRAP_STAGE = "unwrap-generic"
-UNWRAPPED_SUBTYPE = "unwrapped-3d"
-
-
-def unwrap_scans(database: Database, *, session_uid: str | None = None, radius_mm: float = 0.15,
-                 ppi: float = 500.0, progress: Callable[[str], None] | None = None) -> dict:
-    """Store the generic unwrapped image of every scan that has none yet (one run per scan).
-
-    Each scan gets a ``pipeline_run`` (stage ``unwrap-generic``, the installed code version, the
-    parameters, duration, status) and, when it succeeds, an ``image`` artifact (PNG at ``ppi``,
-    subtype ``unwrapped-3d``) and its ``other`` sidecar artifact (npz: ``mask``, ``position_map`` in
-    the scan's frame, mm). A scan the pipeline cannot unwrap gives a ``failed`` run with the error.
-    Returns counts ``{"unwrapped": n, "failed": m}``.
+    Raises
+    ------
+    ImportRefusedError
+        The folder does not exist, is an export that was never finished ("incomplete export":
+        export files but no ``export.json``), or is neither.
     """
-    import numpy as np
-
-    from core.io.image_io import encode_image
-    from core.io.pointcloud_io import parse_point_cloud
-    from core.npzfile import npz_bytes
-    from core.version import __version__
-    from core.views import generic_view
-    from core.errors import FpstationError
-
-    say = progress or (lambda _msg: None)
-    with database.read_session() as s:
-        done = select(Artifact.source_capture_id).where(Artifact.kind == "image",
-                                                        Artifact.subtype == UNWRAPPED_SUBTYPE,
-                                                        Artifact.source_capture_id.is_not(None))
-        stmt = (select(CaptureRecord.id, CaptureRecord.finger_id, CaptureRecord.step,
-                       CaptureRecord.blob_sha256, EnrollmentSession.uid)
-                .join(EnrollmentSession, EnrollmentSession.id == CaptureRecord.session_id)
-                .where(CaptureRecord.modality == "scan-3d", CaptureRecord.superseded.is_(False),
-                       EnrollmentSession.status == "complete", CaptureRecord.id.not_in(done))
-                .order_by(CaptureRecord.id))
-        if session_uid is not None:
-            stmt = stmt.where(EnrollmentSession.uid == session_uid)
-        todo = s.execute(stmt).all()
-    counts = {"unwrapped": 0, "failed": 0}
-    parameters = {"radius_mm": radius_mm, "ppi": ppi, "frame": "cloud"}
-    for capture_id, finger_id, step, sha, uid in todo:
-        run = start_run(database, UNWRAP_STAGE, __version__, session_uid=uid, finger_id=finger_id,
-                        parameters=parameters)
-        start = time.perf_counter()
-        try:
-            cloud = parse_point_cloud(database.blobs.read_bytes(sha), "ply", name=f"scan {sha}")
-            rendering = generic_view(cloud, radius_mm=radius_mm, ppi=ppi)
-            image = rendering.unwrapped.image
-            png = encode_image(image.pixels, "png", ppi=image.ppi)
-            sidecar = npz_bytes({
-                "mask": image.foreground,
-                "position_map": rendering.positions_in_cloud_frame(image.position_map)
-                .astype(np.float32),
-                "ppi": np.array([image.ppi], np.float64)})
-        except FpstationError as exc:
-            finish_run(database, run, status="failed", error_message=str(exc),
-                       duration_s=time.perf_counter() - start)
-            counts["failed"] += 1
-            say(f"{uid} {step}: cannot unwrap: {exc}")
-            continue
-        art = store_artifact(database, finger_id, "image", f"unwrapped-{step}", png,
-                             media="image/png", subtype=UNWRAPPED_SUBTYPE, ppi=image.ppi,
-                             pipeline_run_id=run, source_capture_id=capture_id)
-        store_artifact(database, finger_id, "other", f"unwrapped-{step}-maps", sidecar,
-                       media="application/x-npz", subtype="unwrap-sidecar", pipeline_run_id=run,
-                       source_capture_id=capture_id, source_artifact_id=art)
-        finish_run(database, run, duration_s=time.perf_counter() - start)
-        counts["unwrapped"] += 1
-        say(f"{uid} {step}: unwrapped {image.shape[1]} x {image.shape[0]} px")
-    return counts
+    folder = Path(folder)
+    if not folder.is_dir():
+        what = "is a file" if folder.exists() else "does not exist"
+        raise ImportRefusedError(f"{folder} {what}; give the folder of a recorded session or of "
+                                 "an fpstation export")
+    if is_export(folder):
+        return "export"
+    if (folder / MANIFEST_NAME).is_file():
+        return "session"
+    if (folder / "subjects").is_dir() or (folder / "manifest.json").is_file() \
+            or folder.name.endswith(".partial"):
+        raise ImportRefusedError(
+            f"{folder} is an incomplete export: it has export files but no export.json, which an "
+            "export writes last, so the export was interrupted (or is still running); export "
+            "again and import the new folder")
+    raise ImportRefusedError(f"{folder} is neither a recorded session (no {MANIFEST_NAME}) nor an "
+                             "fpstation export (no export.json); nothing was imported")

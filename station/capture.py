@@ -653,7 +653,11 @@ class CaptureController:
             request = self.protocol.request()
             if request is None:
                 raise StationError("the protocol is complete; nothing to capture")
-            outcome = self._capture(request)
+            try:
+                outcome = self._capture(request)
+            except FpstationError as exc:   # never let a worker thread die on a bad capture
+                log.warning("capture of %s failed", request.key, exc_info=True)
+                outcome = CaptureOutcome("error", request, message=str(exc))
         finally:
             self._busy.release()
         if outcome.acknowledged:
@@ -730,8 +734,15 @@ class CaptureController:
                 captures = tuple(recorder.recorded[before:])
                 break
         self.protocol.acknowledge(list(captures))
+        extra = {}
+        if request.modality == CaptureModality.CONTACT_FRAME:
+            pads = [c.quality.get("pad_area_mm2") for step in ("scan-left", "scan-right")
+                    for c in self.protocol.captures_in_use(request.position, step)]
+            pads = [p for p in pads if p]
+            if pads:
+                extra["scan_pad_area_mm2"] = float(sum(pads) / len(pads))
         report = self._judge(request.modality, [dict(c.quality) for c in captures],
-                             kind=FingerPosition(request.position).kind.value)
+                             kind=FingerPosition(request.position).kind.value, **extra)
         return CaptureOutcome("acknowledged", request, captures, report,
                               snapshot=self.protocol.snapshot())
 

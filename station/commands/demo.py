@@ -37,26 +37,35 @@ def register(sub) -> None:
     p.add_argument("--no-export", action="store_true", help="skip the export at the end")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if it holds a finished demo (default: refuse; an "
+                        "interrupted demo there is resumed without it)")
     p.set_defaults(func=run)
 
 
-def _prepare_out(out: Path) -> Path | None:
+def _prepare_out(out: Path, force: bool) -> Path | None:
     """The session of an interrupted demo in ``out`` (to resume), or None after making ``out``
-    ready for a new demo (an earlier finished demo's output is replaced)."""
+    ready for a new demo (a finished demo's output is replaced only with ``force``, a folder
+    that is not a demo's never)."""
     from core.session import MANIFEST_NAME
-    sessions = out / "sessions"
-    if out.exists():
-        marker = out / MARKER
-        if not marker.exists():
-            raise UsageError(f"{out} exists and is not a demo output folder; choose another --out")
-        state = json.loads(marker.read_text() or "{}")
+    from station.outputs import prepare_output_folder
+    marker = out / MARKER
+    if marker.is_file():
+        try:
+            state = json.loads(marker.read_text() or "{}")
+        except ValueError:
+            state = {}
         if state.get("state") != "done":
-            found = sorted(p for p in sessions.glob("*") if (p / MANIFEST_NAME).is_file())
+            found = sorted(p for p in (out / "sessions").glob("*")
+                           if (p / MANIFEST_NAME).is_file())
             if found:
                 return found[-1]
+    prepare_output_folder(out, force, ours=lambda p: (p / MARKER).is_file(),
+                          what="a demo output folder")
+    if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    (out / MARKER).write_text(json.dumps({"state": "running"}) + "\n")
+    marker.write_text(json.dumps({"state": "running"}) + "\n")
     return None
 
 
@@ -78,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--fingers must be 1..10, not {args.fingers}")
     out: Path = args.out
     start, cpu0 = time.perf_counter(), time.process_time()
-    resume = _prepare_out(out)
+    resume = _prepare_out(out, args.force)
     positions = list(range(1, args.fingers + 1))
     captured = False
     if resume is not None:
@@ -157,7 +166,9 @@ def run(args: argparse.Namespace) -> int:
             target = out / "export"
             if target.exists():
                 shutil.rmtree(target)
-            export_summary = export(database, ExportOptions(out=target))
+            from station.stages.extract import image_minutiae
+            export_summary = export(database, ExportOptions(out=target,
+                                                            minutiae=image_minutiae))
             timings["export"] = time.perf_counter() - t
         results = session_results(database, sid)
     finally:
