@@ -86,9 +86,9 @@ class StationApp(App):
             self.sessions_root = user_folder("data") / "sessions"
         self._stop = threading.Event()
         self._station_closed = False
+        self._opened = False
         self._submitted: dict[int, int] = {}
         self._loading: set[int] = set()
-        self._replay_done: set[tuple[int, str]] = set()
         self.title = f"fpstation · {config.station_name}"
         # Textual replaces sys.stderr once it runs, and multiprocessing's resource tracker
         # (started with the runner's first queue) passes sys.stderr's descriptor to its
@@ -233,6 +233,9 @@ class StationApp(App):
         changed |= self.state.set_phone_url(message.phone_url)
         changed |= self.state.set_database(message.database)
         self._redraw(changed)
+        if self._opened:              # a device refresh (every 2 s) sends the same message
+            return
+        self._opened = True
         self.set_interval(2.0, self.refresh_devices)
         if self.config.replay is not None:
             self._start_replay()
@@ -275,8 +278,6 @@ class StationApp(App):
             self._submitted.clear()
             if note.resumed:
                 self._resubmit(note.folder)
-        elif isinstance(note, notes.CaptureAcknowledged):
-            self._replay_next()
         elif isinstance(note, notes.StepSkipped):
             self._replay_next()
         elif isinstance(note, notes.PedalPressed):
@@ -304,12 +305,6 @@ class StationApp(App):
             f"{s.bytes / 1e6:.1f} MB" + (f"; problems: {'; '.join(s.problems)}" if s.problems
                                         else "")))
         self.notify(f"Export written to {s.path}")
-
-    def on_replay_step(self, message: ReplayStep) -> None:
-        if message.skip_reason is not None:
-            self._guarded(lambda: self.controller.skip(message.skip_reason))
-        else:
-            self.action_capture()
 
     # -- processing ---------------------------------------------------------------------------
 
@@ -651,6 +646,8 @@ class StationApp(App):
             request = self.state.capture.request
             self._redraw(self.state.set_capture_phase("failed", request, error))
             self._problem("The capture did not happen", error)
+        elif outcome is not None and outcome.acknowledged:
+            self._replay_next()   # the capture has returned: the controller is free again
 
     def action_retake(self) -> None:
         if not self._session_ready():
@@ -705,7 +702,7 @@ class StationApp(App):
         plan = self.config.replay
         self.controller.operator = self.config.operator or "replay"
         try:
-            self.controller.start_session(plan.subject, plan.fingers)
+            self.controller.start_session(plan.subject, plan.fingers, session_id=plan.session_id)
         except FpstationError as exc:
             self._problem("The replay cannot start", str(exc))
             return
@@ -713,15 +710,33 @@ class StationApp(App):
         self._replay_next()
 
     def _replay_next(self) -> None:
-        plan = self.config.replay
-        snap = self.state.protocol
-        if plan is None or snap is None or snap.cursor is None:
+        """After each acknowledged capture or skip: the recorded operator's next action."""
+        if self.config.replay is not None and self.controller is not None:
+            self.post_message(ReplayStep())
+
+    def on_replay_step(self, _message: ReplayStep) -> None:
+        """Go where the recorded operator went, then capture or skip as they did; at the end
+        the session is finished and the summary shown."""
+        from station.headless import GoTo, Skip
+        if self._station_closed or self.controller is None:
             return
-        key = (snap.cursor.position, snap.cursor.step)
-        if key in self._replay_done and snap.request is not None and not snap.request.is_retake:
+        operator = self.config.replay.operator
+        for _ in range(100):                      # a few go-tos at most before an action
+            action = operator.next_action(self.controller.snapshot())
+            if isinstance(action, GoTo):
+                if not self._guarded(lambda: self.controller.go_to(action.position,
+                                                                   action.step)):
+                    return
+                continue
+            if isinstance(action, Skip):
+                self._guarded(lambda: self.controller.skip(action.reason))
+            elif action is None:
+                self._finish(force=True)
+                self.notify("Replay finished: every recorded step was captured again.")
+                self.action_show("summary")
+            else:
+                self.action_capture()
             return
-        self._replay_done.add(key)
-        self.post_message(ReplayStep(plan.skipped.get(key)))
 
 
 def _redact(url: str) -> str:

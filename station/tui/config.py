@@ -24,16 +24,19 @@ PREVIEW_KINDS = ("auto", "halfcell", "unicode", "none")
 
 @dataclass(frozen=True)
 class ReplayPlan:
-    """Replay mode: the recorded session to run through the protocol again, step by step.
+    """Replay mode: the recorded session to run through the protocol again.
 
-    ``skipped`` maps (position, step) to the recorded skip reason; the app captures every other
-    step from the replay:// devices without waiting for the operator.
+    ``operator`` is what the recorded operator did (:class:`station.headless.ReplayOperator`:
+    each capture and retake in recorded order, each go-back, each skip with its reason); the
+    app follows it step by step on the replay:// devices without waiting for a key.
+    ``session_id`` names the new session (default: the controller's own).
     """
 
     source: Path
     subject: str
     fingers: tuple[int, ...]
-    skipped: Mapping[tuple[int, str], str] = field(default_factory=dict)
+    operator: object
+    session_id: str | None = None
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,4 @@ class ExportDone(Message):
 
 @dataclass
 class ReplayStep(Message):
-    """Replay mode: the next recorded step is ready to be captured or skipped."""
-
-    skip_reason: str | None = None
+    """Replay mode: time for the recorded operator's next action."""
