@@ -7,11 +7,12 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
-from textual.widgets import Footer, Header, Label, ProgressBar, Static
+from textual.widgets import Header, Label, ProgressBar, Static
 
 from core.capture import CaptureModality
 from station.protocol import STEP_NAMES
 from station.tui.screens.base import StationScreen
+from station.tui.widgets.keybar import KeyBar
 from station.tui.state import StationState, finger_label
 from station.tui.widgets.panels import (DeviceStrip, FingerOverview, PhoneLink, QualityPanel,
                                         StepList)
@@ -102,7 +103,7 @@ class CaptureScreen(StationScreen):
                 yield Label("Quality", classes="section")
                 yield QualityPanel(id="quality")
                 yield Preview(self.app.config.preview, "Preview", id="preview")
-        yield Footer()
+        yield KeyBar()
 
     def render_state(self, state: StationState, changed: frozenset[str]) -> None:
         snap = state.protocol

@@ -6,9 +6,10 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import VerticalScroll
-from textual.widgets import Footer, Header, Static
+from textual.widgets import Header, Static
 
 from station.tui.screens.base import StationScreen
+from station.tui.widgets.keybar import KeyBar
 from station.tui.state import StationState
 from station.tui.widgets.progress import FingerProgress
 
@@ -34,7 +35,7 @@ class ProcessingScreen(StationScreen):
         yield Static(id="processing-head")
         yield VerticalScroll(id="queue")
         yield Static(id="stage-notes")
-        yield Footer()
+        yield KeyBar()
 
     def render_state(self, state: StationState, changed: frozenset[str]) -> None:
         if not changed & {"processing", "session"}:

@@ -8,10 +8,11 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
-from textual.widgets import Footer, Header, Label, OptionList, Static
+from textual.widgets import Header, Label, OptionList, Static
 from textual.widgets.option_list import Option
 
 from station.tui.screens.base import StationScreen
+from station.tui.widgets.keybar import KeyBar
 from station.tui.state import StationState, finger_label
 from station.tui.widgets.preview import Preview
 
@@ -47,7 +48,7 @@ class ResultsScreen(StationScreen):
                 with Horizontal(id="results-previews"):
                     for i in range(PREVIEWS):
                         yield Preview(self.app.config.preview, "", id=f"result-image-{i}")
-        yield Footer()
+        yield KeyBar()
 
     @property
     def selected(self) -> int | None:

@@ -6,9 +6,10 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Button, Footer, Header, Input, Label, Static
+from textual.widgets import Button, Header, Input, Label, Static
 
 from station.tui.screens.base import StationScreen
+from station.tui.widgets.keybar import KeyBar
 from station.tui.state import StationState
 from station.tui.widgets.panels import DeviceEvents, DeviceTable
 
@@ -51,7 +52,7 @@ class StartScreen(StationScreen):
             with Horizontal(id="start-buttons"):
                 yield Button("New session", variant="primary", id="new")
                 yield Button("Resume a session", id="resume")
-        yield Footer()
+        yield KeyBar()
 
     @property
     def operator(self) -> str:

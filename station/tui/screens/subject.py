@@ -7,11 +7,12 @@ import re
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
-from textual.widgets import Button, Checkbox, Footer, Header, Input, Label, SelectionList, Static
+from textual.widgets import Button, Checkbox, Header, Input, Label, SelectionList, Static
 from textual.widgets.selection_list import Selection
 
 from station.protocol import ISO_ORDER
 from station.tui.screens.base import StationScreen
+from station.tui.widgets.keybar import KeyBar
 from station.tui.state import finger_label
 
 __all__ = ["SubjectScreen", "SubjectChoice", "check_pseudonym"]
@@ -76,7 +77,7 @@ class SubjectScreen(StationScreen):
             with Horizontal(id="subject-buttons"):
                 yield Button("Back", id="back")
                 yield Button("Start capture", variant="primary", id="start")
-        yield Footer()
+        yield KeyBar()
 
     def on_screen_resume(self) -> None:
         super().on_screen_resume()

@@ -8,10 +8,11 @@ from rich.text import Text
 from textual.app import ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, VerticalScroll
-from textual.widgets import Button, Footer, Header, Static
+from textual.widgets import Button, Header, Static
 
 from station.protocol import STEP_NAMES
 from station.tui.screens.base import StationScreen
+from station.tui.widgets.keybar import KeyBar
 from station.tui.state import StationState, finger_label
 
 __all__ = ["SummaryScreen"]
@@ -45,7 +46,7 @@ class SummaryScreen(StationScreen):
                 yield Button("Export", id="export")
                 yield Button("Finish session", variant="primary", id="finish")
                 yield Button("Next subject", id="next")
-        yield Footer()
+        yield KeyBar()
 
     def on_button_pressed(self, event: Button.Pressed) -> None:
         action = {"export": self.app.action_export, "finish": self.app.action_finish_session,

@@ -38,13 +38,21 @@ class StageCell(Vertical):
     def __init__(self, info: StageInfo, **kwargs):
         super().__init__(**kwargs)
         self.info = info
+        self._shown: tuple | None = None
 
     def compose(self) -> ComposeResult:
         yield Label(self.info.name, classes="stage-name")
         yield Label("", classes="stage-state")
         yield ProgressBar(total=1.0, show_eta=False, show_percentage=False)
 
+    def on_mount(self) -> None:
+        if self._shown is not None:        # shown before its label and bar were composed
+            self.show(*self._shown)
+
     def show(self, state: str, progress: float, message: str) -> None:
+        self._shown = (state, progress, message)
+        if not self.query(".stage-state"):
+            return                          # not composed yet: on_mount shows it
         word = STATE_TEXT.get(state, state)
         text = Text(word, STAGE_STATE_STYLE.get(state, ""))
         if message and state not in (StageState.STORED,):
