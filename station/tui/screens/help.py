@@ -48,10 +48,9 @@ upload is shown with its reason and the station keeps waiting.
 
 ## Start, subject, summary
 
-`n` new session, `r` resume an unfinished session; on the subject screen type the pseudonym
+Ctrl+N new session, Ctrl+R resume an unfinished session; on the subject screen type the pseudonym
 (never a name), tick the consent (Ctrl+T), choose the fingers (Ctrl+G: all ten), Ctrl+S
-starts. On the summary, `e`
-exports the subject's records, `f` finishes the session, `N` starts the next subject.
+starts. On the summary, `e` exports the subject's records, `f` finishes the session, `N` starts the next subject.
 
 ## If the station stops
 
