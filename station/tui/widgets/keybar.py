@@ -3,6 +3,8 @@ line of text (Textual's Footer rebuilds a widget per key on every screen switch 
 change, which was most of the cost of a key press: benchmarks/tui_latency.py)."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 from rich.text import Text
 from textual.widgets import Static
 
@@ -37,7 +39,8 @@ class KeyBar(Static):
             seen.add(binding.action)
             if text:
                 text.append("  ")
-            text.append(app.get_key_display(binding), key_style)
+            first = binding.key.split(",")[0].strip()      # "f1,question_mark": f1
+            text.append(app.get_key_display(replace(binding, key=first)), key_style)
             text.append(f" {binding.description}")
         width = self.size.width or app.size.width
         palette = Text.assemble(("^p", key_style), " palette")

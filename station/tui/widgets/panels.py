@@ -27,7 +27,9 @@ class DeviceTable(DataTable):
 
     def on_mount(self) -> None:
         self.cursor_type = "row"
-        self.add_columns("role", "state", "device", "URL", "problem")
+        self.add_columns("role", "state", "device")
+        self.add_column("URL", width=44)    # long device URLs would push "problem" off screen
+        self.add_column("problem")
 
     def show(self, state: StationState) -> None:
         self.clear()
@@ -39,7 +41,8 @@ class DeviceTable(DataTable):
                           "add [devices] to the station configuration")
             return
         for role, dev in state.devices.items():
-            problem = dev.problem
+            # a ready device has no problem now (its history is in the device events)
+            problem = dev.problem if dev.state != "ready" else ""
             if dev.attempts and dev.state != "ready":
                 problem = f"{problem} (attempt {dev.attempts})".strip()
             self.add_row(ROLE_TITLES.get(role, role),
