@@ -17,12 +17,16 @@ import pytest
 from core.capture import DeviceIdentity
 from drivers.phone.adapter import PhoneHttpCamera
 from station.capture import CaptureController, CaptureTimeouts
+from station.pipeline import STAGE_ORDER
 from tests.tui_support import booth_for, config_for, open_station, wait_for
 
 SIZE = (140, 44)
 NOON = datetime(2026, 3, 2, 9, 30, 0, tzinfo=timezone.utc)
 SHOWN = "http://192.0.2.10:8765/"           # a documentation address (RFC 5737)
 TOKEN = "snapshot-token-0001"
+#: The stages the pictures show: fixed, so that a stage landing from another issue changes
+#: neither the pictures nor the time the processed session takes.
+STAGES = tuple(s for s in STAGE_ORDER if s[0] in ("unwrap", "extract"))
 
 
 def constant_clock() -> datetime:
@@ -58,7 +62,7 @@ def snapshot_config(devices, **overrides):
     ids = iter(f"20260302-09300{n}-test-booth" for n in range(10))
     values = dict(database="sqlite:///station.sqlite3", data_dir=Path("data"), operator="pytest",
                   sessions_root=Path("sessions"), clock=constant_clock,
-                  session_ids=lambda: next(ids), offer_resume=False)
+                  session_ids=lambda: next(ids), offer_resume=False, stages=STAGES)
     values.update(overrides)
     return config_for(Path("."), devices, **values)
 
@@ -103,7 +107,7 @@ def processed(tmp_path_factory) -> Path:
                 assert outcome.acknowledged, outcome.message
 
         enroll(controller, None, FingerTwo())
-        with PipelineRunner(database, workers=1) as runner:
+        with PipelineRunner(database, workers=1, stages=STAGES) as runner:
             assert wait_all(runner, process_session(runner, controller.session_folder), 180)
         controller.close_session()
     finally:
