@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     prefix = f"fpstation {command}" if command else "fpstation"
     try:
         parser = build_parser()
-        args = parser.parse_args(args_list)
+        args = parser.parse_args(args_list or ["station"])  # plain `fpstation` starts the station
         if not getattr(args, "func", None):
             parser.print_help()
             return EXIT_USAGE
