@@ -84,6 +84,11 @@ def main(argv=None) -> int:
             data = phantom_finger(seed, kind, hard=hard, contact=(k == 0 and not hard))
             ref = prepare_reference(data["cloud"])
             for ph in data["photos"]:
+                if args.phantom_out is not None and k == 0 and hard and ph.name == "photo-frontal":
+                    args.phantom_out.mkdir(parents=True, exist_ok=True)
+                    small = cv2.resize(ph.rgb, (600, 800), interpolation=cv2.INTER_AREA)
+                    cv2.imwrite(str(args.phantom_out / "photo-hard.jpg"), cv2.cvtColor(small, cv2.COLOR_RGB2BGR),
+                                [cv2.IMWRITE_JPEG_QUALITY, 85])
                 reg = register_photo(ph.rgb, ref)
                 if not reg.registered:
                     continue
@@ -104,11 +109,6 @@ def main(argv=None) -> int:
                     gap = np.full((hh, 12), 255, np.uint8)
                     cv2.imwrite(str(args.out / "registration-bridge.jpg"),
                                 np.hstack([row[0], gap, row[1], gap, row[2]]), [cv2.IMWRITE_JPEG_QUALITY, 85])
-                if args.phantom_out is not None and k == 0 and hard and ph.name == "photo-frontal":
-                    args.phantom_out.mkdir(parents=True, exist_ok=True)
-                    small = cv2.resize(ph.rgb, (600, 800), interpolation=cv2.INTER_AREA)
-                    cv2.imwrite(str(args.phantom_out / "photo-hard.jpg"), cv2.cvtColor(small, cv2.COLOR_RGB2BGR),
-                                [cv2.IMWRITE_JPEG_QUALITY, 85])
         print(f"[pictures] seed {seed} done", file=sys.stderr)
     histogram({k: np.asarray(v) for k, v in errors.items() if v}, args.out / "registration-errors.png")
     for k, v in errors.items():
