@@ -51,10 +51,10 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
         again = runner.submit(session, 2)          # nothing changed: nothing is run again
         assert runner.wait(again, 120)
         second = runner.job_state(again)
-    assert state.state("unwrap") == StageState.DONE and state.state("extract") == StageState.DONE
+    assert {state.state("unwrap"), state.state("pose"), state.state("extract")} == {StageState.DONE}
     unavailable = [s.key for s in stage_infos() if not s.available]
     assert all(state.state(k) == StageState.UNAVAILABLE for k in unavailable)
-    assert {second.state("unwrap"), second.state("extract")} == {StageState.STORED}
+    assert {second.state("unwrap"), second.state("pose"), second.state("extract")} == {StageState.STORED}
     # events: each stage went running -> storing -> done, with progress in between
     unwrap = [e.state for e in events if e.stage == "unwrap" and e.session_id]
     assert unwrap[:1] == [StageState.RUNNING] and unwrap.count(StageState.DONE) == 1
@@ -63,8 +63,12 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
     contactless = "contactless_registration" not in unavailable
     with database.read_session() as s:
         runs = s.execute(select(PipelineRun.stage, PipelineRun.status)).all()
-        assert sorted(runs) == ([("contactless-registration", "ok")] if contactless else []) + [
-            ("extract", "ok"), ("unwrap-generic", "ok")]
+        # every stage that exists ran once; the other stages' own tests check what they store
+        names = {"fusion": "fusion", "pose": "pose", "contact_registration": "contact-registration",
+                 "contactless_registration": "contactless-registration"}
+        ran = sorted(names[k] for k in names if k not in unavailable)
+        assert sorted(runs) == sorted([("extract", "ok"), ("unwrap-generic", "ok")]
+                                      + [(name, "ok") for name in ran])
         # the contactless stage (when built): one result per photo, each linked to its photo;
         # every registered photo gives a bridged image (and its maps), which gets a template
         photo_rows = s.execute(select(Result.capture_id, Result.reason).where(
@@ -73,9 +77,16 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
         assert all(cid is not None for cid, _ in photo_rows)
         bridged = sum(reason is None for _, reason in photo_rows)
         assert bridged == (3 if contactless else 0)    # default phantom photos register
-        kinds = dict(s.execute(select(Artifact.kind, func.count()).where(
-            Artifact.subtype != "registration-pairs").group_by(Artifact.kind)).all())
-        assert kinds == {"image": 2 + bridged, "other": 2 + bridged, "template": 10 + bridged}
+        # what unwrap and extract stored: both unwrapped scans with their maps, and a template
+        # of every image a stage gave (the 8 frames, 2 unwrapped scans, and later stages' images)
+        stage_of = select(PipelineRun.id, PipelineRun.stage).subquery()
+        kinds = dict(s.execute(select(stage_of.c.stage, func.count()).join(
+            stage_of, Artifact.pipeline_run_id == stage_of.c.id).where(
+            stage_of.c.stage.in_(("unwrap-generic",))).group_by(stage_of.c.stage)).all())
+        assert kinds == {"unwrap-generic": 4}
+        images = s.scalar(select(func.count()).where(Artifact.kind == "image"))
+        templates = s.scalar(select(func.count()).where(Artifact.kind == "template"))
+        assert templates == 8 + images
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(

@@ -11,10 +11,11 @@ import numpy as np
 
 from core.errors import InputError
 from core.finger import FingerKind
+from core.phantom.conditions import ContactConditions, conditions_from_name
 from core.phantom.contact import ContactSequence, simulate_rolling
 from core.phantom.pattern import RidgePattern, generate_ridge_pattern
 from core.phantom.photo import PHOTO_VIEWS, PhotoConditions, SimulatedPhoto, simulate_photo
-from core.phantom.scan import SCAN_SIDES, SimulatedScan, simulate_scan
+from core.phantom.scan import DEFAULT_SCAN_CONDITIONS, SCAN_SIDES, ScanConditions, SimulatedScan, simulate_scan
 from core.phantom.shape import FingerShape, sample_shape
 from core.phantom.surface import FingerSurface, SurfaceMinutiae, print_domain
 
@@ -23,7 +24,7 @@ __all__ = ["SimulationProfile", "FULL", "SMALL", "PhantomFinger", "simulate_fing
 
 #: Order of the child generators spawned from the seed (adding parts appends, never reorders).
 PART_NAMES = ("shape", "pattern", "relief", "scan-left", "scan-right", "photo-frontal", "photo-left",
-              "photo-right", "contact")
+              "photo-right", "contact", "contact-conditions")
 
 
 @dataclass(frozen=True)
@@ -152,8 +153,13 @@ def part_generators(seed: int) -> dict[str, np.random.Generator]:
 
 
 def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief: bool = False,
-                    minutia_density: float = DEFAULT_MINUTIA_DENSITY) -> tuple[FingerSurface, dict]:
+                    minutia_density: float = DEFAULT_MINUTIA_DENSITY, shape_model: str = "ellipse",
+                    near_circular: bool = False) -> tuple[FingerSurface, dict]:
     """The true surface of ``simulate_finger(seed, kind, ...)`` without simulating any sensor.
+
+    ``shape_model`` is ``"ellipse"`` (elliptic sections, :class:`FingerSurface`) or
+    ``"realistic"`` (flatter pad, nail bulge and plate, asymmetry, bent axis, blunt tip:
+    :mod:`core.phantom.realistic`); ``near_circular`` draws thickness ratios of 0.96-1.0.
 
     Returns
     -------
@@ -162,19 +168,33 @@ def phantom_surface(seed: int, kind: FingerKind | str = "index", *, weak_relief:
     ``simulate_scan(surface, generators["scan-left"], name="scan-left", spacing_mm=...)`` gives
     exactly the scan of ``simulate_finger`` at that spacing.
     """
+    from core.phantom import realistic
+
+    if shape_model not in realistic.SHAPE_MODELS:
+        raise InputError(f"unknown shape model {shape_model!r}; use one of {list(realistic.SHAPE_MODELS)}")
     rngs = part_generators(seed)
-    shape = sample_shape(FingerKind(kind), rngs["shape"])
-    u_range, w_range = print_domain(shape)
+    if shape_model == "realistic":
+        shape = realistic.sample_realistic_shape(FingerKind(kind), rngs["shape"], near_circular=near_circular)
+        u_range, w_range = realistic.realistic_print_domain(shape)
+        surface_type = realistic.RealisticFingerSurface
+    else:
+        shape = sample_shape(FingerKind(kind), rngs["shape"], near_circular=near_circular)
+        u_range, w_range = print_domain(shape)
+        surface_type = FingerSurface
     pattern = generate_ridge_pattern(rngs["pattern"], u_range_mm=u_range, w_range_mm=w_range,
                                      minutia_density=minutia_density)
     lo, hi = (0.012, 0.018) if weak_relief else (0.03, 0.08)
     relief = float(rngs["relief"].uniform(lo, hi))
-    return FingerSurface(shape, pattern, relief), rngs
+    return surface_type(shape, pattern, relief), rngs
 
 
 def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: SimulationProfile = FULL, *,
                     pressure: float = 1.0, weak_relief: bool = False,
                     minutia_density: float = DEFAULT_MINUTIA_DENSITY,
+                    scan_conditions: dict[str, ScanConditions] | None = None,
+                    shape_model: str = "ellipse", near_circular: bool = False,
+                    contact_conditions: ContactConditions | str | None = None,
+                    contact_model: str = "arclength",
                     photo_conditions: PhotoConditions | None = None) -> PhantomFinger:
     """Simulate a phantom finger and all its captures, deterministic by seed.
 
@@ -188,6 +208,14 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     weak_relief : relief 0.012-0.018 mm instead of 0.03-0.08 mm (shallow ridges).
     minutia_density : passed to the pattern generator (default :data:`DEFAULT_MINUTIA_DENSITY`;
         1.0 is the pattern's natural density).
+    scan_conditions : per scan name, the :class:`core.phantom.scan.ScanConditions` of that scan
+        (missing names: the normal conditions); e.g. ``core.phantom.scan.HARD_SCAN_CONDITIONS``.
+    shape_model : ``"ellipse"`` (default) or ``"realistic"`` (see :func:`phantom_surface`).
+    near_circular : near-circular cross-sections (thickness ratio 0.96-1.0).
+    contact_conditions : skin and sensor conditions of the contact frames: a ContactConditions,
+        a preset name (core.phantom.conditions.PRESETS) or ``"realistic"`` (a mix drawn from the
+        seed's "contact-conditions" generator); None: the default frames.
+    contact_model : "arclength" (default) or "elastic" (core.phantom.elastic).
     photo_conditions : harder photos (:class:`core.phantom.photo.PhotoConditions`, e.g.
         ``HARD_PHOTOS``); None keeps the default photos.
 
@@ -212,22 +240,29 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     cpu: dict[str, float] = {}
     clock = _Clock(timings, cpu)
     clock.start("pattern")
-    surface, rngs = phantom_surface(seed, kind, weak_relief=weak_relief, minutia_density=minutia_density)
+    surface, rngs = phantom_surface(seed, kind, weak_relief=weak_relief, minutia_density=minutia_density,
+                                    shape_model=shape_model, near_circular=near_circular)
     shape, pattern, relief = surface.shape, surface.pattern, surface.relief_mm
     minutiae = surface.minutiae_3d()
 
     scans = []
     for name in SCAN_SIDES:
         clock.start(name)
-        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm))
+        conditions = (scan_conditions or {}).get(name, DEFAULT_SCAN_CONDITIONS)
+        scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm,
+                                   conditions=conditions))
     photos = []
     for name in PHOTO_VIEWS:
         clock.start(name)
         photos.append(simulate_photo(surface, rngs[name], name=name, size=profile.photo_size,
                                      conditions=photo_conditions))
     clock.start("contact")
+    cond = contact_conditions
+    if isinstance(cond, str):
+        cond = conditions_from_name(cond, rngs["contact-conditions"])
     contact = simulate_rolling(surface, rngs["contact"], n_frames=profile.contact_frames, pressure=pressure,
-                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm)
+                               size_px=profile.contact_size_px, coarse_spacing_mm=profile.contact_coarse_mm,
+                               conditions=cond, contact_model=contact_model)
     clock.stop()
     return PhantomFinger(int(seed), kind, profile, shape, pattern, surface, relief, minutiae,
                          tuple(scans), tuple(photos), contact, timings, cpu)

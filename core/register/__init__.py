@@ -1,4 +1,3 @@
-"""Cross-modal registration: contactless photos (camera model) and contact prints to the 3D finger.
-
-One module per paper stage; see docs/pipeline/registration.md.
+"""Cross-modal registration of a 3D finger: contact impressions (``contact``) and phone photos
+(``contactless``, camera model), one module per paper stage; see docs/pipeline/registration.md.
 """
