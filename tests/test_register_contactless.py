@@ -316,3 +316,19 @@ def test_stage_takes_the_fused_cloud_when_fusion_fused(finger):
     assert np.allclose(got.points, cloud.points, atol=1e-4)
     assert _fused_cloud(SimpleNamespace(fused=False, ply=None, reason="not fused: ...")) is None
     assert _fused_cloud(None) is None
+
+
+def test_stage_falls_back_to_the_left_scan_when_the_fused_cloud_does_not_register(finger):
+    """A photo the first cloud does not register (here a mirrored finger: the same ridges in
+    the wrong geometry) is tried on the fallback cloud, and the result says which cloud it used."""
+    from core.pointcloud import PointCloud
+    from station.stages import contactless_registration as stage
+    cloud = finger["cloud"]
+    mirrored = PointCloud(np.asarray(cloud.points) * np.array([-1.0, 1.0, 1.0]))
+    photos = {"photo-frontal": ("cap-1", finger["photos"][0].rgb)}
+    alone = stage.register_photos(mirrored, photos, cloud_name="fusion")
+    assert not alone.photos[0].registered
+    result = stage.register_photos(mirrored, photos, cloud_name="fusion", fallback=lambda: cloud,
+                                   fallback_name="scan-left")
+    p = result.photos[0]
+    assert p.registered and p.cloud == "scan-left" and p.bridged is not None

@@ -40,6 +40,7 @@ class PhotoResult:
     timings : seconds per step.
     bridged : the bridged FingerImage (registered photos), else None.
     bridged_png, bridged_sidecar, pairs_jpg : files to store (None when there is none).
+    cloud : the cloud the camera refers to ("fusion", "scan-left"); None: the result's cloud.
     """
 
     step: str
@@ -58,6 +59,7 @@ class PhotoResult:
     bridged_png: bytes | None = None
     bridged_sidecar: bytes | None = None
     pairs_jpg: bytes | None = None
+    cloud: str | None = None
 
     @property
     def name(self) -> str:
@@ -79,7 +81,8 @@ class ContactlessResult:
                      if p.bridged is not None)
 
 
-def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progress=None) -> ContactlessResult:
+def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progress=None,
+                    fallback=None, fallback_name: str | None = None) -> ContactlessResult:
     """Register photos to a 3D finger (the pure part of the stage).
 
     Parameters
@@ -89,6 +92,10 @@ def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progre
     cloud_name : which cloud this is ("fusion", "scan-left"), stored with the cameras.
     params : RegistrationParams (default: ``DEFAULT_PARAMS``).
     progress : optional ``progress(fraction, message)``.
+    fallback, fallback_name : a function returning a second cloud in the same frame (the left
+        scan, when ``cloud`` is the fused cloud in its frame), loaded only when needed: a photo
+        that ``cloud`` does not register is tried against it, and that result is kept when it
+        registers there (``PhotoResult.cloud`` names the cloud used).
 
     Returns
     -------
@@ -106,10 +113,16 @@ def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progre
     report(0.0, "preparing the 3D finger")
     reference = prepare_reference(cloud)
     t_ref = time.perf_counter() - t0
-    out = []
+    out, fallback_ref = [], None
     for k, (step, (capture_id, rgb)) in enumerate(photos.items()):
         report((k + 1) / (len(photos) + 1), f"registering {step}")
-        reg = register_photo(rgb, reference, params=params)
+        reg, used = register_photo(rgb, reference, params=params), cloud_name
+        if not reg.registered and fallback is not None:
+            if fallback_ref is None:
+                fallback_ref = prepare_reference(fallback())
+            second = register_photo(rgb, fallback_ref, params=params)
+            if second.registered:
+                reg, used = second, fallback_name
         png = sidecar = pairs = None
         bridged = reg.bridged.image if reg.bridged is not None else None
         if bridged is not None:
@@ -123,7 +136,7 @@ def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progre
         out.append(PhotoResult(step, capture_id, reg.registered, reg.reason, reg.model, s["camera"],
                                reg.inliers, _finite(reg.reprojection_error_px),
                                _finite(reg.reprojection_error_periods), s["checks"], dict(reg.dense),
-                               dict(reg.timings), bridged, png, sidecar, pairs))
+                               dict(reg.timings), bridged, png, sidecar, pairs, used))
     return ContactlessResult(cloud_name, tuple(out), t_ref)
 
 
@@ -144,8 +157,9 @@ def _fused_cloud(fusion):
 
 
 def compute(inputs, upstream: dict, progress) -> ContactlessResult:
-    """The runner's entry: the fused cloud when the fusion stage gave one, else the left scan
-    (cameras are then in that scan's frame); every photo the finger has."""
+    """The runner's entry: the fused cloud when the fusion stage gave one (a photo it does not
+    register is tried on the left scan, in the same frame), else the left scan (cameras are then
+    in that scan's frame); every photo the finger has."""
     from core.io.image_io import read_image_array
 
     steps = [s for s in PHOTO_STEPS if s in inputs.photos]
@@ -164,7 +178,13 @@ def compute(inputs, upstream: dict, progress) -> ContactlessResult:
         pixels, _ = read_image_array(inputs.check(ref))
         rgb = pixels if pixels.ndim == 3 else np.repeat(pixels[..., None], 3, axis=2)
         photos[step] = (ref.id, rgb)
-    return register_photos(cloud, photos, cloud_name=cloud_name, progress=progress)
+    fallback = None
+    if cloud_name == "fusion" and "scan-left" in inputs.scans:
+        # the fused cloud is in the left scan's frame: a photo the fused finger does not
+        # register (a seam, blended ridges) is tried on the left scan, in the same frame
+        fallback = lambda: inputs.load_scan("scan-left")  # noqa: E731
+    return register_photos(cloud, photos, cloud_name=cloud_name, progress=progress,
+                           fallback=fallback, fallback_name="scan-left")
 
 
 def store(ctx, result: ContactlessResult) -> None:
@@ -178,7 +198,7 @@ def store(ctx, result: ContactlessResult) -> None:
             art = store_artifact(ctx.database, ctx.finger_id, "image", p.name, p.bridged_png,
                                  media="image/png", subtype=BRIDGED_SUBTYPE, ppi=float(p.bridged.ppi),
                                  pipeline_run_id=ctx.run_id, source_capture_id=capture,
-                                 meta={"cloud": result.cloud, "step": p.step})
+                                 meta={"cloud": p.cloud or result.cloud, "step": p.step})
             store_artifact(ctx.database, ctx.finger_id, "other", f"{p.name}-maps", p.bridged_sidecar,
                            media="application/x-npz", subtype=SIDECAR_SUBTYPE, pipeline_run_id=ctx.run_id,
                            source_capture_id=capture, source_artifact_id=art)
@@ -191,6 +211,6 @@ def store(ctx, result: ContactlessResult) -> None:
                       reason=None if p.registered else f"not registered: {p.reason}",
                       inliers=p.inliers, reprojection_error_px=p.reprojection_error_px,
                       reprojection_error_periods=p.reprojection_error_periods,
-                      figures={"step": p.step, "registered": p.registered, "cloud": result.cloud,
+                      figures={"step": p.step, "registered": p.registered, "cloud": p.cloud or result.cloud,
                                "camera": p.camera, "checks": p.checks, "dense": p.dense,
                                "timings_s": p.timings, "reference_s": result.reference_seconds})
