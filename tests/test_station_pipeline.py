@@ -79,24 +79,32 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
         assert bridged == (3 if contactless else 0)    # default phantom photos register
         # what unwrap and extract stored: both unwrapped scans with their maps, and a template
         # of every image a stage gave (the 8 frames, 2 unwrapped scans, and later stages' images)
-        stage_of = select(PipelineRun.id, PipelineRun.stage).subquery()
-        kinds = dict(s.execute(select(stage_of.c.stage, func.count()).join(
-            stage_of, Artifact.pipeline_run_id == stage_of.c.id).where(
-            stage_of.c.stage.in_(("unwrap-generic",))).group_by(stage_of.c.stage)).all())
+        kinds = dict(s.execute(select(PipelineRun.stage, func.count()).select_from(Artifact).join(
+            PipelineRun, Artifact.pipeline_run_id == PipelineRun.id).where(
+            PipelineRun.stage == "unwrap-generic").group_by(PipelineRun.stage)).all())
         assert kinds == {"unwrap-generic": 4}
-        images = s.scalar(select(func.count()).where(Artifact.kind == "image"))
         templates = s.scalar(select(func.count()).where(Artifact.kind == "template"))
+        # every unwrapped scan and bridged photo got a template (the images a stage offers
+        # through images(); a stage may store other images without offering them)
+        offered = set(s.scalars(select(Artifact.id).join(
+            PipelineRun, Artifact.pipeline_run_id == PipelineRun.id).where(
+            Artifact.kind == "image",
+            PipelineRun.stage.in_(("unwrap-generic", "contactless-registration")))))
+        sources = set(s.scalars(select(Artifact.source_artifact_id).where(
+            Artifact.kind == "template", Artifact.source_artifact_id.is_not(None))))
+        assert len(offered) == 2 + bridged and offered <= sources
+        images = len(sources)
         assert templates == 8 + images
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(
             Artifact.kind == "template", Artifact.source_artifact_id.is_not(None)))
-        assert (linked, from_images) == (8, 2 + bridged)
+        assert (linked, from_images) == (8, images)
     results = session_results(database, "phantom-7-index")
     assert [r.position for r in results] == [2]
     unwrap_rows = results[0].stage("unwrap-generic").rows
     assert sorted(r["figures"]["step"] for r in unwrap_rows) == ["scan-left", "scan-right"]
-    assert results[0].stage("extract").value("templates") == 10 + bridged
+    assert results[0].stage("extract").value("templates") == 8 + images
 
 
 def test_cancel_failure_and_decline_stop_nothing_else(session, database):

@@ -203,7 +203,8 @@ def store(ctx, result: ContactlessResult) -> None:
                            media="application/x-npz", subtype=SIDECAR_SUBTYPE, pipeline_run_id=ctx.run_id,
                            source_capture_id=capture, source_artifact_id=art)
         if p.pairs_jpg is not None:
-            store_artifact(ctx.database, ctx.finger_id, "image", f"pairs-{p.step}", p.pairs_jpg,
+            # kind "other": a picture for people, not a print (no template, not exported as one)
+            store_artifact(ctx.database, ctx.finger_id, "other", f"pairs-{p.step}", p.pairs_jpg,
                            media="image/jpeg", subtype=PAIRS_SUBTYPE, pipeline_run_id=ctx.run_id,
                            source_capture_id=capture)
         record_result(ctx.database, ctx.finger_id, ctx.stage, session_id=ctx.session_id,
