@@ -121,10 +121,16 @@ def test_a_closed_output_pipe_ends_quietly(tmp_path):
     assert proc.wait(timeout=60) == 141 and err == ""
 
 
+def _sigint_default():
+    # a test run started in the background (``pytest &`` in a non-interactive shell) ignores
+    # SIGINT, and children inherit that: give the command the default disposition a terminal has
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_exits_130_with_one_line(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "station.cli", "phantom", "--seed", "3",
                              "--out", str(tmp_path / "p")], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     first = proc.stderr.readline()       # "simulating ...": the command is running
     assert first.startswith("simulating")
     time.sleep(0.5)
