@@ -235,11 +235,21 @@ class ResumableSession:
     started: datetime
     captures: int
     next_step: StepKey | None
+    #: the capture is finished; only processing is left (offered with a database only)
+    captured: bool = False
+    #: complete fingers whose processing has not ended (known with a database only)
+    unprocessed: tuple[int, ...] = ()
 
 
-def unfinished_sessions(root: str | Path) -> list[ResumableSession]:
+def unfinished_sessions(root: str | Path, database=None) -> list[ResumableSession]:
     """Sessions under ``root`` (one folder each) whose manifest says ``finished: null``,
-    newest first; each is verified (a damaged one is left out and logged)."""
+    newest first; each is verified (a damaged one is left out and logged).
+
+    With ``database``, also the finished sessions with fingers whose processing has not ended
+    (the station was stopped while processing: ``captured`` is True; resume them with
+    :func:`station.headless.process_session`), and ``unprocessed`` lists those fingers
+    (:func:`station.pipeline.unprocessed_fingers`).
+    """
     out = []
     root = Path(root)
     if not root.is_dir():
@@ -251,11 +261,19 @@ def unfinished_sessions(root: str | Path) -> list[ResumableSession]:
             log.warning("%s: not offered for resume: %s", folder, exc)
             continue
         m = session.manifest
-        if m.finished is not None:
+        unprocessed: tuple[int, ...] = ()
+        if database is not None:
+            from station.pipeline import unprocessed_fingers
+            try:
+                unprocessed = unprocessed_fingers(database, folder, session=session)
+            except FpstationError as exc:
+                log.warning("%s: processing state unknown: %s", folder, exc)
+        if m.finished is not None and not unprocessed:
             continue
         protocol = Protocol.from_manifest(m)
         out.append(ResumableSession(folder, m.session_id, m.subject_pseudonym, m.operator,
-                                    m.started, len(m.all_captures()), protocol.cursor))
+                                    m.started, len(m.all_captures()), protocol.cursor,
+                                    captured=m.finished is not None, unprocessed=unprocessed))
     return sorted(out, key=lambda r: r.started, reverse=True)
 
 

@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["STAGE_ORDER", "CaptureRef", "FingerInputs", "FingerState", "PipelineRunner",
            "RunnerSnapshot", "StageDeclined", "StageCancelled", "StageEvent", "StageInfo",
-           "StageState", "StoreContext", "available_stages", "stage_infos"]
+           "StageState", "StoreContext", "available_stages", "stage_infos",
+           "unprocessed_fingers"]
 
 #: The stages in the order they run: (module key in ``station/stages/``, title, issue that
 #: builds it). A stage joins by adding its module; a new stage is one more entry here.
@@ -805,3 +806,69 @@ def _stored_stages(database, session_db_id: int, finger_id: int, digest: str) ->
                                 PipelineRun.finger_id == finger_id,
                                 PipelineRun.status == "ok")).all()
         return {stage for stage, params in runs if (params or {}).get("inputs") == digest}
+
+
+def unprocessed_fingers(database, folder: str | Path, *, session: Session | None = None,
+                        stages: Sequence[tuple[str, str, int | None]] = STAGE_ORDER
+                        ) -> tuple[int, ...]:
+    """Positions of the complete fingers of a recorded session (of a finished one: every finger
+    with captures) whose processing has not ended:
+    some available stage has no finished run (ok, declined or failed) computed from the
+    finger's current captures, and was not skipped for a requirement that declined, failed or
+    is not available. A station killed while processing leaves such fingers; the start screen
+    offers their sessions for resume (:func:`station.capture.unfinished_sessions`).
+
+    A stage the operator cancelled has no run, so its finger stays listed until it runs.
+    Reads only (a run left 'running' by a crash counts as not ended).
+    """
+    from sqlalchemy import select
+
+    from db.models import EnrollmentSession, Finger, PipelineRun, Result
+    session = session or read_session(folder, verify=False)
+    finished = session.manifest.finished is not None   # then every finger with captures
+    complete = [int(f.position) for f in session.fingers
+                if all(s.status.value != "pending" for s in f.steps)
+                or (finished and any(s.captures for s in f.steps))]
+    if not complete:
+        return ()
+    infos = stage_infos(stages)
+    names = {s.key: s.name for s in infos}
+    with database.read_session() as s:
+        sid = s.scalar(select(EnrollmentSession.id)
+                       .where(EnrollmentSession.uid == session.manifest.session_id))
+        if sid is None:
+            return tuple(complete)
+        runs = s.execute(select(Finger.position, PipelineRun.id, PipelineRun.stage,
+                                PipelineRun.status, PipelineRun.parameters)
+                         .join(Finger, Finger.id == PipelineRun.finger_id)
+                         .where(PipelineRun.session_id == sid)).all()
+        reasons: dict[int, list[bool]] = {}
+        for run_id, reason in s.execute(select(Result.pipeline_run_id, Result.reason)
+                                        .where(Result.session_id == sid)):
+            reasons.setdefault(run_id, []).append(reason is not None)
+    out = []
+    for pos in complete:
+        digest = FingerInputs.from_session(session, pos).digest()
+        ended: set[str] = set()           # stage names with a finished run
+        produced: set[str] = set()        # ... of which gave a result (not declined, not failed)
+        for p, run_id, stage, status, params in runs:
+            if p != pos or status == "running" or (params or {}).get("inputs") != digest:
+                continue
+            ended.add(stage)
+            if status == "ok" and not all(reasons.get(run_id, [False])):
+                produced.add(stage)
+        for info in infos:
+            if not info.available or info.name in ended:
+                continue
+            needs = [names.get(r, r) for r in info.requires]
+            if any(n not in produced and (n in ended or not _info_available(infos, n))
+                   for n in needs):
+                ended.add(info.name)      # skipped: a requirement gave nothing
+                continue
+            out.append(pos)
+            break
+    return tuple(out)
+
+
+def _info_available(infos: Sequence[StageInfo], name: str) -> bool:
+    return any(s.name == name and s.available for s in infos)

@@ -19,6 +19,7 @@ from core.session import read_session
 from core.templates import read_template
 from db.engine import connect
 from db.verify import verify
+from station.capture import unfinished_sessions
 from station.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -150,9 +151,19 @@ def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results
     before = _listed(out)
     session_dir = next((out / "sessions").iterdir())
     assert read_session(session_dir, verify=True).manifest.finished is None
+    # what the station's start screen offers: this session, with every acknowledged capture
+    (offer,) = unfinished_sessions(out / "sessions")
+    assert offer.folder == session_dir and offer.captures == len(before) and not offer.captured
     # 2. restarted: resumes the session, then killed while processing (one stage stored)
     proc = _start(out)
     _kill_when(proc, lambda: _ok_runs(out) >= 1)
+    database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
+    try:
+        (offer,) = unfinished_sessions(out / "sessions", database)
+    finally:
+        database.close()
+    assert offer.folder == session_dir and offer.unprocessed == (1,)
+    assert offer.captured == (read_session(session_dir).manifest.finished is not None)
     # 3. restarted again: processes what is left and finishes
     proc = _start(out)
     stdout, stderr = proc.communicate(timeout=900)
@@ -166,5 +177,6 @@ def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results
     database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
     try:
         assert verify(database).ok
+        assert unfinished_sessions(out / "sessions", database) == []   # nothing left to offer
     finally:
         database.close()

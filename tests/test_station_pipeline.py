@@ -11,7 +11,8 @@ from sqlalchemy import func, select
 
 from db.engine import connect
 from db.models import Artifact, PipelineRun, Result
-from station.pipeline import STAGE_ORDER, PipelineRunner, StageState, stage_infos
+from station.pipeline import STAGE_ORDER, PipelineRunner, StageState, stage_infos, \
+    unprocessed_fingers
 from station.results import session_results
 
 from test_drivers_contract import FIXTURE
@@ -43,11 +44,13 @@ def test_stage_list_marks_missing_stages_not_available():
 
 def test_the_fixture_finger_is_processed_and_every_result_stored(session, database):
     events = []
+    assert unprocessed_fingers(database, session) == (2,)    # not in the database yet
     with PipelineRunner(database, workers=1) as runner:
         runner.subscribe(events.append)
         job = runner.submit(session, 2)
         assert runner.wait(job, 300)
         state = runner.job_state(job)
+        assert unprocessed_fingers(database, session) == ()
         again = runner.submit(session, 2)          # nothing changed: nothing is run again
         assert runner.wait(again, 120)
         second = runner.job_state(again)
@@ -102,6 +105,10 @@ def test_cancel_failure_and_decline_stop_nothing_else(session, database):
         reason = s.scalar(select(Result.reason).where(Result.stage == "fake-declines"))
         assert reason == "not registered: only 2 scans"
         counts = s.scalar(select(Result.figures).where(Result.stage == "fake-counts"))
+    # the cancelled stage (and the one it skipped) leave the finger unprocessed; a failed, a
+    # declined and an unavailable stage do not
+    assert unprocessed_fingers(database, session, stages=order) == (2,)
+    assert unprocessed_fingers(database, session, stages=order[2:]) == ()
     assert counts == {"scans": ["scan-left", "scan-right"],
                       "photos": ["photo-frontal", "photo-left", "photo-right"],
                       "frames": [0, 1, 3, 4, 5, 6, 8, 9], "skipped": {}}

@@ -44,9 +44,8 @@ def _blurred_photo(params) -> dict | None:
     """A defocused phone (issue 15's photo conditions, once the generator has them)."""
     if "photo_conditions" not in params:
         return None
-    from core.phantom.photo import PHOTO_VIEWS, PhotoConditions
-    blurred = PhotoConditions(defocus_px=(6.0, 8.0))
-    return {"photo_conditions": {view: blurred for view in PHOTO_VIEWS}}
+    from core.phantom.photo import PhotoConditions
+    return {"photo_conditions": PhotoConditions(defocus_px=(6.0, 8.0))}
 
 
 #: modality -> (case name, generator options for it or None when the generator has no such
