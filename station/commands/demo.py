@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import time
@@ -33,7 +34,8 @@ def register(sub) -> None:
     p.add_argument("--profile", default="full", choices=["full", "small"],
                    help="phantom profile (default full; small is quick and coarse)")
     p.add_argument("--workers", type=int, default=None,
-                   help="pipeline worker processes (default: CPU count - 1, at least 1)")
+                   help="pipeline worker processes (default: the CPU count; the demo has no "
+                        "screen to keep responsive)")
     p.add_argument("--no-export", action="store_true", help="skip the export at the end")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
@@ -106,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         booth = PhantomBooth(args.seed, positions, args.profile, executor=sim_pool,
                              phone_spool=str((out / "phone-spool").resolve()))
-        runner = PipelineRunner(database, workers=args.workers)
+        runner = PipelineRunner(database, workers=args.workers or os.cpu_count() or 2)
         runner.subscribe(progress.on_stage)
         controller = CaptureController(booth.devices(), station_id="demo-booth",
                                        operator="demo", sessions_root=out / "sessions",

@@ -61,6 +61,8 @@ DEGRADATIONS = {
 def add_arguments(parser) -> None:
     parser.add_argument("--profile", default="small", choices=["full", "small"],
                         help="phantom profile (default small)")
+    parser.add_argument("--modality", action="append", choices=list(DEGRADATIONS),
+                        help="evaluate only this modality (repeatable; default all)")
 
 
 def _generator_options() -> set[str]:
@@ -93,9 +95,10 @@ def run(args, progress) -> dict:
 
     profile = FULL if args.profile == "full" else SMALL
     params = _generator_options()
-    options = {m: [(name, make(params), what) for name, make, what in cases]
-               for m, cases in DEGRADATIONS.items()}
-    normal = {m: [] for m in DEGRADATIONS}
+    chosen = [m for m in DEGRADATIONS if m in (getattr(args, "modality", None) or DEGRADATIONS)]
+    options = {m: [(name, make(params), what) for name, make, what in DEGRADATIONS[m]]
+               for m in chosen}
+    normal = {m: [] for m in chosen}
     degraded = {m: {name: [] for name, _o, _w in cases if _o is not None}
                 for m, cases in options.items()}
     missing = {m: [f"{name} ({what}: not in the generator yet)"
@@ -106,11 +109,14 @@ def run(args, progress) -> dict:
     for seed, kind in phantom_cases(args, progress):
         seeds.append(seed)
         kinds.append(kind.value)
-        figs = figures_of(simulate_finger(seed, kind, profile))
         # a roll is judged with its finger's scans, as at the booth
-        pad = float(np.mean([s["pad_area_mm2"] for s in figs["scan-3d"]]))
-        context = {"contact-frame": {"scan_pad_area_mm2": pad}}
-        for m in DEGRADATIONS:
+        wanted = tuple(chosen) + (("scan-3d",) if "contact-frame" in chosen else ())
+        figs = figures_of(simulate_finger(seed, kind, profile), wanted)
+        context = {}
+        if "contact-frame" in chosen:
+            pad = float(np.mean([s["pad_area_mm2"] for s in figs["scan-3d"]]))
+            context = {"contact-frame": {"scan_pad_area_mm2": pad}}
+        for m in chosen:
             normal[m] += [quality.judge(m, f, kind=kind, **context.get(m, {})).passed
                           for f in figs[m]]
         for m, cases in options.items():
@@ -122,7 +128,7 @@ def run(args, progress) -> dict:
                                                         **context.get(m, {})).passed
                                       for f in bad[m]]
     by_modality = {}
-    for m in DEGRADATIONS:
+    for m in chosen:
         flags = [v for name in degraded[m] for v in degraded[m][name]]
         by_modality[m] = {
             "cases": len(normal[m]) + len(flags),
