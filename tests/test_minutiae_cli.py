@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.minutiae.metrics import eer
 from core.templates import TemplateFormat, read_template
 from station.cli import main
 from station.evaluation.fvc import fvc_files, protocol_pairs
@@ -91,7 +92,7 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     for f in (101, 102, 103):
         for i in (1, 2, 3):
             (tmp_path / f"{f}_{i}.tif").symlink_to(DB1 / f"{f}_{i}.tif")
-    assert main(["eval", "fvc", "--root", str(tmp_path), "--json"]) == 0
+    assert main(["eval", "fvc", "--root", str(tmp_path), "--extractor", "fpstation", "--json"]) == 0
     out = capsys.readouterr()
     fig = json.loads(out.out)
     assert (fig["genuine"], fig["impostor"], fig["impostor_cross"]) == (9, 3, 27)
@@ -105,6 +106,36 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     det = fig["det_cross"]
     assert len(det["fmr"]) == len(det["fnmr"]) and all(0 <= v <= 1 for v in det["fnmr"])
     assert det["fnmr"] == sorted(det["fnmr"], reverse=True)   # FNMR falls as FMR is allowed up
+
+
+def test_eval_fvc_on_several_sets(tmp_path, capsys):
+    roots = []
+    for k, (folder, fingers) in enumerate(((DB1, (101, 102)), (DB1.parent / "DB2_B", (101, 102)))):
+        root = tmp_path / f"set{k}"
+        root.mkdir()
+        for f in fingers:
+            for i in (1, 2):
+                (root / f"{f}_{i}.tif").symlink_to(folder / f"{f}_{i}.tif")
+        roots.append(root)
+    argv = ["eval", "fvc", "--root", str(roots[0]), "--root", str(roots[1]), "--extractor",
+            "fpstation"]
+    scores = tmp_path / "scores.json"
+    assert main(argv + ["--ppi", "500", "--ppi", "569", "--scores-out", str(scores), "--json"]) == 0
+    fig = json.loads(capsys.readouterr().out)
+    curves = json.loads(scores.read_text())
+    assert [c["set"] for c in curves] == [f"{tmp_path.name}/{r.name}" for r in roots]
+    for c, r in zip(curves, roots):
+        s = fig["sets"][str(r)]
+        assert c["extractor"] == "fpstation" and len(c["genuine"]) == s["genuine"]
+        assert len(c["impostor_cross"]) == s["impostor_cross"]
+        assert eer(c["genuine"], c["impostor_cross"]) == pytest.approx(s["eer_cross"])
+    assert set(fig["sets"]) == {str(r) for r in roots}
+    assert [fig["sets"][str(r)]["ppi"] for r in roots] == [500, 569]
+    assert fig["eer_cross_mean"] == pytest.approx(
+        np.mean([fig["sets"][str(r)]["eer_cross"] for r in roots]))
+    assert all(s["genuine"] == 2 and s["impostor_cross"] == 4 for s in fig["sets"].values())
+    assert main(argv + ["--ppi", "500", "--ppi", "569", "--ppi", "512"]) == 1
+    assert "--ppi was given 3 times for 2 --root" in capsys.readouterr().err
 
 
 def test_eval_fvc_on_a_folder_without_images(tmp_path, capsys):

@@ -54,30 +54,52 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
         again = runner.submit(session, 2)          # nothing changed: nothing is run again
         assert runner.wait(again, 120)
         second = runner.job_state(again)
-    assert state.state("unwrap") == StageState.DONE and state.state("extract") == StageState.DONE
+    assert {state.state("unwrap"), state.state("pose"), state.state("extract")} == {StageState.DONE}
     unavailable = [s.key for s in stage_infos() if not s.available]
     assert all(state.state(k) == StageState.UNAVAILABLE for k in unavailable)
-    assert {second.state("unwrap"), second.state("extract")} == {StageState.STORED}
+    assert {second.state("unwrap"), second.state("pose"), second.state("extract")} == {StageState.STORED}
     # events: each stage went running -> storing -> done, with progress in between
     unwrap = [e.state for e in events if e.stage == "unwrap" and e.session_id]
     assert unwrap[:1] == [StageState.RUNNING] and unwrap.count(StageState.DONE) == 1
     assert any(e.state == StageState.RUNNING and e.message.startswith("minutiae of")
                for e in events if e.stage == "extract")
+    contactless = "contactless_registration" not in unavailable
     with database.read_session() as s:
         runs = s.execute(select(PipelineRun.stage, PipelineRun.status)).all()
-        assert sorted(runs) == [("extract", "ok"), ("unwrap-generic", "ok")]
-        kinds = dict(s.execute(select(Artifact.kind, func.count()).group_by(Artifact.kind)).all())
-        assert kinds == {"image": 2, "other": 2, "template": 10}
+        # every stage that exists ran once; the other stages' own tests check what they store
+        names = {"fusion": "fusion", "pose": "pose", "contact_registration": "contact-registration",
+                 "contactless_registration": "contactless-registration"}
+        ran = sorted(names[k] for k in names if k not in unavailable)
+        assert sorted(runs) == sorted([("extract", "ok"), ("unwrap-generic", "ok")]
+                                      + [(name, "ok") for name in ran])
+        # the contactless stage (when built): one result per photo, each linked to its photo;
+        # every registered photo gives a bridged image (and its maps), which gets a template
+        photo_rows = s.execute(select(Result.capture_id, Result.reason).where(
+            Result.stage == "contactless-registration")).all()
+        assert len(photo_rows) == (3 if contactless else 0)
+        assert all(cid is not None for cid, _ in photo_rows)
+        bridged = sum(reason is None for _, reason in photo_rows)
+        assert bridged == (3 if contactless else 0)    # default phantom photos register
+        # what unwrap and extract stored: both unwrapped scans with their maps, and a template
+        # of every image a stage gave (the 8 frames, 2 unwrapped scans, and later stages' images)
+        stage_of = select(PipelineRun.id, PipelineRun.stage).subquery()
+        kinds = dict(s.execute(select(stage_of.c.stage, func.count()).join(
+            stage_of, Artifact.pipeline_run_id == stage_of.c.id).where(
+            stage_of.c.stage.in_(("unwrap-generic",))).group_by(stage_of.c.stage)).all())
+        assert kinds == {"unwrap-generic": 4}
+        images = s.scalar(select(func.count()).where(Artifact.kind == "image"))
+        templates = s.scalar(select(func.count()).where(Artifact.kind == "template"))
+        assert templates == 8 + images
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",
                                                       Artifact.source_capture_id.is_not(None)))
         from_images = s.scalar(select(func.count()).where(
             Artifact.kind == "template", Artifact.source_artifact_id.is_not(None)))
-        assert (linked, from_images) == (8, 2)
+        assert (linked, from_images) == (8, 2 + bridged)
     results = session_results(database, "phantom-7-index")
     assert [r.position for r in results] == [2]
     unwrap_rows = results[0].stage("unwrap-generic").rows
     assert sorted(r["figures"]["step"] for r in unwrap_rows) == ["scan-left", "scan-right"]
-    assert results[0].stage("extract").value("templates") == 10
+    assert results[0].stage("extract").value("templates") == 10 + bridged
 
 
 def test_cancel_failure_and_decline_stop_nothing_else(session, database):
