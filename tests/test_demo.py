@@ -66,7 +66,8 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert sorted(r["figures"]["step"] for r in unwrap) == ["scan-left", "scan-right"]
     (extract,) = finger["stages"]["extract"]
     figures = extract["figures"]
-    assert figures["templates"] == 10
+    # 8 sampled frames, 2 unwrapped scans, and each registered image a stage made
+    assert figures["templates"] == len(figures["minutiae"]) >= 10
     assert min(figures["minutiae"].values()) > 10
     assert figures["contact_genuine_median"] > 0.2              # impostors score about 0.05
     assert min(figures["image_vs_contact"].values()) > 0.08
@@ -86,9 +87,10 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert main(["export", "--db", db_url, "--data-dir", str(out / "data"), "--out",
                  str(tmp_path / "export")]) == 0
     templates = sorted((tmp_path / "export").rglob("templates/*.fmr"))
-    assert len(templates) == 2 * 10           # ISO and ANSI of 8 frames and 2 unwrapped scans
+    assert len(templates) >= 2 * 10 and len(templates) % 2 == 0   # ISO and ANSI of each image
     # and the stored template artifacts themselves
-    assert len(list((tmp_path / "export").rglob("artifacts/*template-*.fmr"))) == 10
+    assert len(list((tmp_path / "export").rglob("artifacts/*template-*.fmr"))) == \
+        figures["templates"]
     assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
 
 

@@ -60,8 +60,9 @@ def test_replay_of_the_fixture_gives_the_recorded_results(tmp_path, capsys):
         EXPECTED_UNWRAPPED_MINUTIAE
     assert extract["figures"]["contact_genuine_median"] == \
         pytest.approx(EXPECTED_CONTACT_GENUINE_MEDIAN, abs=1e-4)
-    assert extract["figures"]["image_vs_contact"] == \
-        pytest.approx(EXPECTED_UNWRAPPED_VS_CONTACT, abs=1e-4)
+    vs_contact = {k: v for k, v in extract["figures"]["image_vs_contact"].items()
+                  if k.startswith("unwrapped")}
+    assert vs_contact == pytest.approx(EXPECTED_UNWRAPPED_VS_CONTACT, abs=1e-4)
     # the replayed session holds the recorded bytes; the database verifies
     replayed = read_session(out["session"], verify=True)
     original = read_session(FIXTURE)
