@@ -19,6 +19,7 @@ from core.session import read_session
 from core.templates import read_template
 from db.engine import connect
 from db.verify import verify
+from station.capture import unfinished_sessions
 from station.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -65,7 +66,8 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert sorted(r["figures"]["step"] for r in unwrap) == ["scan-left", "scan-right"]
     (extract,) = finger["stages"]["extract"]
     figures = extract["figures"]
-    assert figures["templates"] == 10
+    # 8 sampled frames, 2 unwrapped scans, and each registered image a stage made
+    assert figures["templates"] == len(figures["minutiae"]) >= 10
     assert min(figures["minutiae"].values()) > 10
     assert figures["contact_genuine_median"] > 0.2              # impostors score about 0.05
     assert min(figures["image_vs_contact"].values()) > 0.08
@@ -85,9 +87,10 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert main(["export", "--db", db_url, "--data-dir", str(out / "data"), "--out",
                  str(tmp_path / "export")]) == 0
     templates = sorted((tmp_path / "export").rglob("templates/*.fmr"))
-    assert len(templates) == 2 * 10           # ISO and ANSI of 8 frames and 2 unwrapped scans
+    assert len(templates) >= 2 * 10 and len(templates) % 2 == 0   # ISO and ANSI of each image
     # and the stored template artifacts themselves
-    assert len(list((tmp_path / "export").rglob("artifacts/*template-*.fmr"))) == 10
+    assert len(list((tmp_path / "export").rglob("artifacts/*template-*.fmr"))) == \
+        figures["templates"]
     assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
 
 
@@ -156,9 +159,19 @@ def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results
     before = _listed(out)
     session_dir = next((out / "sessions").iterdir())
     assert read_session(session_dir, verify=True).manifest.finished is None
+    # what the station's start screen offers: this session, with every acknowledged capture
+    (offer,) = unfinished_sessions(out / "sessions")
+    assert offer.folder == session_dir and offer.captures == len(before) and not offer.captured
     # 2. restarted: resumes the session, then killed while processing (one stage stored)
     proc = _start(out)
     _kill_when(proc, lambda: _ok_runs(out) >= 1)
+    database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
+    try:
+        (offer,) = unfinished_sessions(out / "sessions", database)
+    finally:
+        database.close()
+    assert offer.folder == session_dir and offer.unprocessed == (1,)
+    assert offer.captured == (read_session(session_dir).manifest.finished is not None)
     # 3. restarted again: processes what is left and finishes
     proc = _start(out)
     stdout, stderr = proc.communicate(timeout=900)
@@ -172,5 +185,6 @@ def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results
     database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
     try:
         assert verify(database).ok
+        assert unfinished_sessions(out / "sessions", database) == []   # nothing left to offer
     finally:
         database.close()

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import PipelineError
+from station.stored_figures import number, reproducible
 
 NAME = "contact-registration"
 TITLE = "register the contact frames against the 3D finger"
@@ -146,8 +147,9 @@ def store(ctx, result: ContactResult) -> None:
                            media="image/png", subtype=POSE_AWARE_SUBTYPE, ppi=PARAMETERS["ppi"],
                            pipeline_run_id=ctx.run_id, source_capture_id=capture,
                            meta={"frame_index": fr.frame_index})
-        figures = {"gallery": result.gallery, "frame_index": fr.frame_index,
-                   "stage_seconds": fr.stage_seconds}
+        # no stage times: the runner records the run's duration, and stored figures are the same
+        # on every run of the same captures (a resumed run stores what an uninterrupted one does)
+        figures = {"gallery": result.gallery, "frame_index": fr.frame_index}
         if fr.registered:
             figures.update(pose=fr.pose, deformation_mm_generic=fr.deformation_mm_generic,
                            deformation_mm_pose_aware=fr.deformation_mm_pose_aware)
@@ -156,19 +158,5 @@ def store(ctx, result: ContactResult) -> None:
                       method=PARAMETERS["method"] + ("" if result.gallery == "fused"
                                                      else f" ({result.gallery} only)"),
                       reason=fr.reason, inliers=fr.inliers,
-                      figures=_finite(figures), **{k: _num(v) for k, v in columns.items()})
+                      figures=reproducible(figures), **{k: number(v) for k, v in columns.items()})
 
-
-def _num(v):
-    return None if v is None or not np.isfinite(v) else float(v)
-
-
-def _finite(d):
-    """JSON-safe copy: NaN -> None."""
-    if isinstance(d, dict):
-        return {k: _finite(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [_finite(v) for v in d]
-    if isinstance(d, float) and not np.isfinite(d):
-        return None
-    return d

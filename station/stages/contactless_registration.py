@@ -12,6 +12,7 @@ import numpy as np
 
 from core.register.contactless import DEFAULT_PARAMS
 from station.pipeline import StageDeclined, StageImage
+from station.stored_figures import number, reproducible
 
 NAME = "contactless-registration"
 TITLE = "register the three photos"
@@ -210,8 +211,10 @@ def store(ctx, result: ContactlessResult) -> None:
         record_result(ctx.database, ctx.finger_id, ctx.stage, session_id=ctx.session_id,
                       pipeline_run_id=ctx.run_id, capture_id=capture, method=p.model,
                       reason=None if p.registered else f"not registered: {p.reason}",
-                      inliers=p.inliers, reprojection_error_px=p.reprojection_error_px,
-                      reprojection_error_periods=p.reprojection_error_periods,
-                      figures={"step": p.step, "registered": p.registered, "cloud": p.cloud or result.cloud,
-                               "camera": p.camera, "checks": p.checks, "dense": p.dense,
-                               "timings_s": p.timings, "reference_s": result.reference_seconds})
+                      inliers=p.inliers, reprojection_error_px=number(p.reprojection_error_px),
+                      reprojection_error_periods=number(p.reprojection_error_periods),
+                      # no times (the runner records the run's duration): a resumed run stores
+                      # the same figures as an uninterrupted one
+                      figures=reproducible({"step": p.step, "registered": p.registered,
+                                            "cloud": p.cloud or result.cloud, "camera": p.camera,
+                                            "checks": p.checks, "dense": p.dense}))

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from core.fusion import FusionParams, FusionResult, fuse
 from core.pointcloud import PointCloud
+from station.stored_figures import number, reproducible
 
 NAME = "fusion"
 TITLE = "fuse the two scans"
@@ -56,24 +57,6 @@ class FusionStageResult:
         return parse_point_cloud(self.ply, "ply", name="the fused cloud")
 
 
-#: Decimals kept in the stored figures (mm, degrees): the last bits of Open3D's parallel sums vary
-#: from run to run, and a resumed run must store the same figures as an uninterrupted one.
-DECIMALS = 9
-
-
-def _finite(x: float) -> float | None:
-    return round(float(x), DECIMALS) if x is not None and x == x and abs(x) != float("inf") else None
-
-
-def _rounded(value):
-    """``value`` (JSON-ready) with every float rounded to :data:`DECIMALS` decimals."""
-    if isinstance(value, float):
-        return round(value, DECIMALS)
-    if isinstance(value, dict):
-        return {k: _rounded(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_rounded(v) for v in value]
-    return value
 
 
 def stage_result(result: FusionResult, capture_ids: tuple = (None, None)) -> FusionStageResult:
@@ -82,12 +65,12 @@ def stage_result(result: FusionResult, capture_ids: tuple = (None, None)) -> Fus
 
     summary = result.summary()
     # no stage times: the runner records the run's duration, and stored figures are reproducible
-    figures = _rounded({k: summary[k] for k in ("transform", "checks", "correspondences", "mosaicked",
+    figures = reproducible({k: summary[k] for k in ("transform", "checks", "correspondences", "mosaicked",
                                                 "note", "points", "seam_pixels")})
     return FusionStageResult(result.ok, result.reason,
                              ply_bytes(result.fused) if result.ok else None, result.method,
-                             int(result.inliers), _finite(result.fusion_error_mm),
-                             _finite(result.residual_rms_mm), figures, tuple(capture_ids))
+                             int(result.inliers), number(result.fusion_error_mm),
+                             number(result.residual_rms_mm), figures, tuple(capture_ids))
 
 
 def compute_fusion(left: PointCloud, right: PointCloud, *, params: FusionParams | None = None,
