@@ -126,6 +126,18 @@ def _contactless_text(r: StageResult) -> str:
     return text + (f" {_fmt(errors[len(errors) // 2])}" if errors else "")
 
 
+def _contact_text(r: StageResult) -> str:
+    """``0.03/0.06 7/8``: median generic and pose-aware scores over the registered frames, and
+    the frames registered of those offered."""
+    registered = [row for row in r.rows if row.get("score_pose_aware") is not None]
+
+    def median(name):
+        values = sorted(row[name] for row in registered if row.get(name) is not None)
+        return values[len(values) // 2] if values else None
+    return f"{_fmt(median('score_generic'))}/{_fmt(median('score_pose_aware'))} " \
+           f"{len(registered)}/{len(r.rows)}"
+
+
 COLUMNS = (
     ("unwrap px", "unwrap-generic", _unwrap_text),
     ("fusion mm", "fusion", lambda r: _fmt(r.value("fusion_error_mm"))),
@@ -134,8 +146,7 @@ COLUMNS = (
         + (f" ({_fmt(r.value('pose_confidence'), 2)})" if r.value("pose_confidence") is not None
            else "")),
     ("photos reg, px", "contactless-registration", _contactless_text),
-    ("generic/pose-aware", "contact-registration", lambda r: _fmt(r.value("score_generic"))
-        + "/" + _fmt(r.value("score_pose_aware"))),
+    ("generic/pose-aware", "contact-registration", _contact_text),
     ("templates", "extract", lambda r: _fmt(r.value("templates"))),
     ("contact genuine", "extract", lambda r: _fmt(r.value("contact_genuine_median"))),
     ("3D vs contact", "extract", lambda r: ", ".join(
