@@ -656,20 +656,15 @@ class StationApp(App):
             self.action_capture()
 
     def action_skip_step(self) -> None:
-        if not self._session_ready():
-            return
-        if self.state.capture_busy:
-            self.notify("A capture is in progress: press Escape first.", severity="warning")
-            return
-        cursor = self.state.protocol.cursor if self.state.protocol is not None else None
-        if cursor is None:
-            self.notify("Every step is captured or skipped.")
-            return
-        self.push_screen(SkipModal(f"{finger_label(cursor.position)} {cursor.step}"),
-                         lambda reason: reason and self._guarded(
-                             lambda: self.controller.skip(reason)))
+        self._ask_skip(lambda pos, step: f"{finger_label(pos)} {step}", "skip")
 
     def action_skip_finger(self) -> None:
+        self._ask_skip(lambda pos, _step: f"every remaining step of {finger_label(pos)}",
+                       "skip_finger")
+
+    def _ask_skip(self, what, method: str) -> None:
+        """Ask for the reason of a skip (what: the cursor's position and step -> the text), then
+        call the controller's ``method`` with it."""
         if not self._session_ready():
             return
         if self.state.capture_busy:
@@ -679,9 +674,9 @@ class StationApp(App):
         if cursor is None:
             self.notify("Every step is captured or skipped.")
             return
-        self.push_screen(SkipModal(f"every remaining step of {finger_label(cursor.position)}"),
+        self.push_screen(SkipModal(what(cursor.position, cursor.step)),
                          lambda reason: reason and self._guarded(
-                             lambda: self.controller.skip_finger(reason)))
+                             lambda: getattr(self.controller, method)(reason)))
 
     def action_back(self) -> None:
         if self._session_ready():
