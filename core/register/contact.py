@@ -61,7 +61,7 @@ class ContactParams:
     min_impression_minutiae: int = 8
     min_ridge_area_mm2: float = 25.0
     min_pose_inliers: int = 6
-    min_inliers: int = 10
+    min_inliers: int = 16
     min_inlier_fraction: float = 0.4
     max_rms_px: float = 6.0
     max_rounds: int = 3
