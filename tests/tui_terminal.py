@@ -49,6 +49,21 @@ def replay_config(folder: Path, phone_port: int | None = None, *, station_id="tm
     return path
 
 
+def _zombie_status(pid: int) -> int | None:
+    """Exit status of a process that has exited but is not reaped yet (a zombie), from
+    /proc/PID/stat's exit_code field; None while it runs. tmux sometimes leaves its pane's
+    process unreaped for a long while here, so its own status never comes."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()     # from field 3 (state) on
+    if fields[0] != "Z" or len(fields) < 50:
+        return None
+    code = int(fields[49])                             # field 52: exit_code as waitpid gives it
+    return code >> 8 if code & 0x7F == 0 else 128 + (code & 0x7F)
+
+
 class TmuxStation:
     """``fpstation station ...`` in a detached tmux session of its own server."""
 
@@ -99,8 +114,15 @@ class TmuxStation:
     def exit_status(self) -> int | None:
         if self.alive():
             return None
-        return int(self._tmux("display-message", "-p", "-t", self.target,
-                              "#{pane_dead_status}").strip() or -1)
+        # tmux marks the pane dead when its terminal closes, which can come before the process
+        # has exited and been reaped: until then its status is empty (still exiting)
+        status, signal = self._tmux("display-message", "-p", "-t", self.target,
+                                    "#{pane_dead_status}|#{pane_dead_signal}").strip().split("|")
+        if status:
+            return int(status)
+        if signal:
+            return 128 + int(signal)
+        return _zombie_status(self.pid)
 
     def screen(self) -> str:
         return self._tmux("capture-pane", "-p", "-t", self.target)

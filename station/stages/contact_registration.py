@@ -155,8 +155,7 @@ def store(ctx, result: ContactResult) -> None:
                            deformation_mm_pose_aware=fr.deformation_mm_pose_aware)
         record_result(ctx.database, ctx.finger_id, ctx.stage, session_id=ctx.session_id,
                       pipeline_run_id=ctx.run_id, capture_id=capture,
-                      method=PARAMETERS["method"] + ("" if result.gallery == "fused"
-                                                     else f" ({result.gallery} only)"),
+                      method=PARAMETERS["method"],      # the cloud used: figures["gallery"]
                       reason=fr.reason, inliers=fr.inliers,
                       figures=reproducible(figures), **{k: number(v) for k, v in columns.items()})
 
