@@ -335,8 +335,11 @@ def test_conflicts_are_retried_by_sqlstate_with_a_growing_backoff():
                          calls["n"] == 1 else "40P01")
         return "done"
 
-    assert _retrying(deadlocks_twice, sleep=sleeps.append) == "done"
-    assert calls["n"] == 3 and len(sleeps) == 2 and 0 < sleeps[0] < sleeps[1]
+    assert _retrying(deadlocks_twice, sleep=sleeps.append, backoff_s=1.0) == "done"
+    assert calls["n"] == 3 and len(sleeps) == 2
+    # doubling backoff with a random factor of 0.5-1.5 (the two ranges overlap, so the second
+    # sleep need not be the longer one)
+    assert 0.5 <= sleeps[0] < 1.5 and 1.0 <= sleeps[1] < 3.0
     # the word "deadlock" in another error's message is no reason to retry
     calls["n"] = 0
 
