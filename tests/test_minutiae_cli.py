@@ -108,6 +108,8 @@ def test_eval_fvc_on_a_small_subset(tmp_path, capsys):
     assert det["fnmr"] == sorted(det["fnmr"], reverse=True)   # FNMR falls as FMR is allowed up
 
 
+@needs_fvc
+@pytest.mark.skipif(not (DATA / "DB2_B").is_dir(), reason="FVC2002 DB2_B not present")
 def test_eval_fvc_on_several_sets(tmp_path, capsys):
     roots = []
     for k, (folder, fingers) in enumerate(((DB1, (101, 102)), (DB1.parent / "DB2_B", (101, 102)))):
