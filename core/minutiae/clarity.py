@@ -3,7 +3,8 @@
 The local normalised correlation between the image and its Gabor-enhanced version: close to 1
 where clean ridges run in the estimated orientation at the estimated period, low on noise,
 smudges, dry or scratched skin and sensor background. It serves as the quality map (which
-minutiae to trust, ISO minutia quality) and refines the foreground.
+minutiae to trust, ISO minutia quality) and refines the foreground
+(:func:`core.minutiae.segmentation.ridge_foreground` with this map).
 """
 from __future__ import annotations
 
@@ -32,29 +33,3 @@ def ridge_clarity(img: np.ndarray, enhanced: np.ndarray, sigma: float) -> np.nda
     den = np.sqrt(np.maximum(xx * ee, 0.0))
     out = np.where(den > 1e-6, xe / np.maximum(den, 1e-6), 0.0)
     return np.clip(out, -1.0, 1.0).astype(np.float32)
-
-
-def clear_foreground(mask: np.ndarray, clarity: np.ndarray, threshold: float,
-                     block: int) -> np.ndarray:
-    """The foreground where the ridges are clear: ``mask`` where the smoothed clarity exceeds
-    ``threshold``, closed and opened by a ``block`` disc, its largest component, holes filled.
-
-    Parameters
-    ----------
-    mask : (H, W) bool foreground from :func:`segmentation.segment`.
-    clarity : (H, W) float32 from :func:`ridge_clarity`.
-    threshold : clarity below which an area is dropped.
-    block : structuring element size (pixels).
-
-    Returns
-    -------
-    (H, W) bool, a subset of ``mask``; ``mask`` itself when nothing would be left.
-    """
-    from core.minutiae.segmentation import largest_component
-
-    keep = mask & (clarity > threshold)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (block | 1, block | 1))
-    k8 = cv2.morphologyEx(keep.astype(np.uint8), cv2.MORPH_CLOSE, kernel)
-    k8 = cv2.morphologyEx(k8, cv2.MORPH_OPEN, kernel)
-    out = largest_component(k8 > 0) & mask
-    return out if out.any() else mask

@@ -18,7 +18,7 @@ from core.image import FingerImage, ImageModality
 from core.minutia import Minutia, MinutiaType
 from core.minutiae import postprocess as pp
 from core.minutiae.binarize import binarize, thin
-from core.minutiae.clarity import clear_foreground, ridge_clarity
+from core.minutiae.clarity import ridge_clarity
 from core.minutiae.detect import crossing_number, detect
 from core.minutiae.enhance import enhance_foreground
 from core.minutiae.frequency import ridge_period
@@ -303,7 +303,7 @@ class FpstationExtractor(MinutiaeExtractor):
             t0 = time.perf_counter()
             clar = ridge_clarity(img, enhanced, p.clarity_sigma * period)
             if p.seg_clarity > 0:
-                mask = clear_foreground(mask, clar, p.seg_clarity,
+                mask = ridge_foreground(mask, clar, p.seg_clarity,
                                         max(4, int(round(p.seg_block * s))))
             t["clarity"] = time.perf_counter() - t0
         t0 = time.perf_counter()

@@ -70,6 +70,14 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
     return ndimage.binary_fill_holes(labels == best)
 
 
+def clean(mask: np.ndarray, block: int) -> np.ndarray:
+    """``mask`` closed then opened by a ``block`` disc, its largest component, holes filled."""
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (block | 1, block | 1))
+    m8 = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, kernel)
+    m8 = cv2.morphologyEx(m8, cv2.MORPH_OPEN, kernel)
+    return largest_component(m8 > 0)
+
+
 def segment(img: np.ndarray, block: int = 16, threshold: float = 0.25,
             erode: int = 4, prior: np.ndarray | None = None) -> np.ndarray:
     """Foreground mask of a normalised fingerprint image.
@@ -94,11 +102,7 @@ def segment(img: np.ndarray, block: int = 16, threshold: float = 0.25,
     mask = sd > threshold * ref
     if prior is not None:
         mask &= prior
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (block | 1, block | 1))
-    m8 = mask.astype(np.uint8)
-    m8 = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, kernel)
-    m8 = cv2.morphologyEx(m8, cv2.MORPH_OPEN, kernel)
-    mask = largest_component(m8 > 0)
+    mask = clean(mask, block)
     if erode > 0 and mask.any():
         ek = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * erode + 1, 2 * erode + 1))
         mask = cv2.erode(mask.astype(np.uint8), ek) > 0
@@ -141,16 +145,19 @@ def band_ratio(img: np.ndarray, period: float, sigma: float, lo: float = 0.6,
 
 def ridge_foreground(mask: np.ndarray, ratio: np.ndarray, threshold: float,
                      block: int) -> np.ndarray:
-    """``mask`` restricted to where :func:`band_ratio` exceeds ``threshold``, cleaned as in
-    :func:`segment` (close, open, largest component, holes filled).
+    """``mask`` restricted to where a map exceeds ``threshold``, cleaned as in :func:`segment`
+    (:func:`clean`: close, open, largest component, holes filled).
+
+    Parameters
+    ----------
+    mask : (H, W) bool foreground from :func:`segment`.
+    ratio : (H, W) map: :func:`band_ratio`, or the ridge clarity (:mod:`core.minutiae.clarity`).
+    threshold : the map's value below which an area is dropped.
+    block : structuring element size (pixels).
 
     Returns
     -------
     (H, W) bool, a subset of ``mask``; ``mask`` itself when nothing would be left.
     """
-    keep = mask & (ratio > threshold)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (block | 1, block | 1))
-    k8 = cv2.morphologyEx(keep.astype(np.uint8), cv2.MORPH_CLOSE, kernel)
-    k8 = cv2.morphologyEx(k8, cv2.MORPH_OPEN, kernel)
-    out = largest_component(k8 > 0) & mask
+    out = clean(mask & (ratio > threshold), block) & mask
     return out if out.any() else mask
