@@ -164,12 +164,15 @@ def run_set(root: Path, ppi: float, extractor, args, progress,
     for k, (a, b) in enumerate(todo):
         ta, tb = templates[a].templates, templates[b].templates
         t0, c0 = time.perf_counter(), time.process_time()
-        own[(a, b)] = [match(x, y, correspondences=False, q=q).score for x, y in zip(ta, tb)]
+        # what match(x, y, correspondences=False, q=q) does, keeping the local similarities
+        gammas = [local_similarity(x, y) for x, y in zip(ta, tb)]
+        own[(a, b)] = [relaxed_score(x, y, g, q) for x, y, g in zip(ta, tb, gammas)]
         scores[(a, b)] = float(np.mean(own[(a, b)]))
         match_ms.append(1000 * (time.perf_counter() - t0))
         match_cpu.append(1000 * (time.process_time() - c0))
-        other_scores[(a, b)] = float(np.mean([relaxed_score(x, y, local_similarity(x, y), other)
-                                              for x, y in zip(ta, tb)]))
+        # the other consolidation on the same local similarities (not computed again)
+        other_scores[(a, b)] = float(np.mean([relaxed_score(x, y, g, other)
+                                              for x, y, g in zip(ta, tb, gammas)]))
         if (k + 1) % 500 == 0 or k + 1 == len(todo):
             progress(f"matched {k + 1}/{len(todo)} pairs (mean {np.mean(match_ms):.2f} ms)")
     spectral_ms = []
