@@ -128,7 +128,8 @@ def ours_templates(paths, ppi: float, extractor: str):
 
 def run_ours(paths, ppi, pairs, spec: str, cache: dict) -> dict:
     """Our MCC matcher (LSS-R, score only) on the templates of ``spec``: an extractor name, or
-    names joined by "+" (score-level fusion: the mean of the scores, see core.minutiae.fusion).
+    names joined by "+" (score-level fusion: the mean of the scores, as
+    core.minutiae.combination.combined_score does).
 
     ``cache`` keeps each extractor's templates and scores for the other specs of the same set.
     """
