@@ -35,6 +35,9 @@ class MatchParams:
         compatibility with the pairs already chosen is at least this.
     quality_power : the relaxation starts from the local similarity times
         (q_a q_b / 100^2)^(quality_power / 2), q the minutiae's ISO quality (0: quality unused).
+    quality_select : the initial pairs are chosen on the local similarity times the same factor
+        with this exponent instead (0: chosen on the local similarity alone). Both are off by
+        default (docs/pipeline/minutiae.md).
     """
 
     min_np: int = 4
