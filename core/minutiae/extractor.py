@@ -236,6 +236,25 @@ def _empty(image: FingerImage, reason: str, **maps) -> ExtractionResult:
     return ExtractionResult([], 0.0, reason, image.shape, image.ppi, **maps)
 
 
+def refuse_unworkable(image: FingerImage, p: ExtractionParams) -> ExtractionResult | None:
+    """The checks every extractor makes before working on ``image`` with the set ``p``: an
+    empty result (with its reason) when the resolution is outside ``p``'s range, else None.
+
+    Raises
+    ------
+    ImageError : more than ``p.max_pixels`` pixels.
+    """
+    h, w = image.shape
+    if h * w > p.max_pixels:
+        raise ImageError(f"image of {w}x{h} pixels is larger than the {p.max_pixels} "
+                         "pixels a finger image can have; crop it to the finger first")
+    if not p.min_ppi <= image.ppi <= p.max_ppi:
+        return _empty(image, f"resolution {image.ppi:g} ppi is outside the {p.min_ppi:g}-"
+                             f"{p.max_ppi:g} ppi this extractor works at; give the sensor's "
+                             "resolution (--ppi) or resample the image")
+    return None
+
+
 @register_extractor("fpstation")
 class FpstationExtractor(MinutiaeExtractor):
     """The open extractor: segmentation, orientation, frequency, Gabor enhancement,
@@ -259,14 +278,10 @@ class FpstationExtractor(MinutiaeExtractor):
     def _extract(self, image: FingerImage) -> ExtractionResult:
         p = self.params_for(image)
         s = image.ppi / 500.0
+        refused = refuse_unworkable(image, p)
+        if refused is not None:
+            return refused
         h, w = image.shape
-        if h * w > p.max_pixels:
-            raise ImageError(f"image of {w}x{h} pixels is larger than the {p.max_pixels} "
-                             "pixels a finger image can have; crop it to the finger first")
-        if not p.min_ppi <= image.ppi <= p.max_ppi:
-            return _empty(image, f"resolution {image.ppi:g} ppi is outside the {p.min_ppi:g}-"
-                                 f"{p.max_ppi:g} ppi this extractor works at; give the sensor's "
-                                 "resolution (--ppi) or resample the image")
         if min(h, w) < p.min_side * s:
             return _empty(image, f"image of {w}x{h} pixels is too small for minutiae "
                                  f"(at least {int(p.min_side * s)} pixels a side)")
