@@ -19,7 +19,7 @@ from core.image import ImageModality
 from core.io.image_io import read_image
 from core.minutiae.combination import CombinedExtractor, parse_combination
 from core.minutiae.match import DEFAULT_MATCH, match, relaxed_score
-from core.minutiae.mcc import build_template, local_similarity
+from core.minutiae.mcc import local_similarity
 from core.minutiae.metrics import eer, fmr100, fnmr_at_fmr
 
 DET_FMR = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
