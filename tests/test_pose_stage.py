@@ -17,6 +17,7 @@ from db.engine import connect
 from db.models import Artifact, CaptureRecord, PipelineRun, Result
 from station.pipeline import FingerInputs, PipelineRunner, StageDeclined, StageState
 from station.stages import pose as stage
+from station.stages.fusion import FusionStageResult
 
 from test_drivers_contract import FIXTURE
 
@@ -89,9 +90,15 @@ def _fused_in_left_frame() -> bytes:
     return ply_bytes(PointCloud(np.vstack(pts)))
 
 
+def _fusion(ply: bytes | None, capture_ids=(None, None)) -> FusionStageResult:
+    """The fusion stage's result for a cloud (``ply`` None: not fused)."""
+    if ply is None:
+        return FusionStageResult(False, "not fused: ...", None, "none", 0, None, None, {}, capture_ids)
+    return FusionStageResult(True, None, ply, "minutiae", 12, 0.01, 0.02, {}, capture_ids)
+
+
 def test_compute_uses_the_fused_cloud_when_fusion_gave_one():
-    fusion = SimpleNamespace(fused=True, ply=_fused_in_left_frame(),
-                             capture_ids=("02-scan-left-1", "02-scan-right-1"))
+    fusion = _fusion(_fused_in_left_frame(), ("02-scan-left-1", "02-scan-right-1"))
     result = stage.compute(_inputs(), {"fusion": fusion}, _progress)
     assert result.source == "fusion" and result.capture == "02-scan-left-1"
     assert len(result.cloud) > 60_000           # both scans, not one
@@ -118,9 +125,9 @@ def test_compute_falls_back_to_the_right_scan_and_declines_with_the_reason():
     rng = np.random.default_rng(1)
     ball = rng.normal(size=(20_000, 3))
     ball = 8.0 * ball / np.linalg.norm(ball, axis=1, keepdims=True)
-    fusion = SimpleNamespace(fused=True, ply=ply_bytes(PointCloud(ball)), capture_ids=(None, None))
+    fusion = _fusion(ply_bytes(PointCloud(ball)))
     with pytest.raises(StageDeclined, match="not normalised: the cloud is not elongated"):
         stage.compute(_inputs(), {"fusion": fusion}, _progress)
     # a fusion that declined gives no upstream result; one without a cloud is ignored
-    no_cloud = SimpleNamespace(fused=False, ply=None, capture_ids=(None, None))
+    no_cloud = _fusion(None)
     assert stage.compute(_inputs(), {"fusion": no_cloud}, _progress).source == "scan-left"

@@ -131,23 +131,6 @@ def store_declined(database, finger_id: int, error: Exception, *, session_id: in
 
 # ---- the pipeline runner's interface (station.pipeline) ----------------------------------------
 
-def _fused_cloud(fusion) -> PointCloud | None:
-    """The fused cloud of the fusion stage's result: its ``cloud`` (FusionStageResult), else a
-    ``fused`` PointCloud, else its ``ply`` bytes when it ``fused``; None without one."""
-    if fusion is None:
-        return None
-    for name in ("cloud", "fused"):
-        cloud = getattr(fusion, name, None)
-        if isinstance(cloud, PointCloud):
-            return cloud
-    cloud = getattr(fusion, "fused", None)
-    ply = getattr(fusion, "ply", None)
-    if cloud and ply:
-        from core.io.pointcloud_io import parse_point_cloud
-        return parse_point_cloud(ply, "ply", name="the fused cloud")
-    return None
-
-
 def compute(inputs, upstream: dict, progress) -> PoseStageResult:
     """Runner entry (worker process): the fused cloud when the fusion stage gave one, else the
     left scan (else the right one); declined with the reason when there is none or the cloud
@@ -157,12 +140,11 @@ def compute(inputs, upstream: dict, progress) -> PoseStageResult:
 
     fusion = upstream.get("fusion")
     progress(0.0, "loading the cloud")
-    cloud = _fused_cloud(fusion)
+    cloud = fusion.cloud if fusion is not None else None     # FusionStageResult.cloud
     if cloud is not None:
         source = "fusion"
-        ids = getattr(fusion, "capture_ids", (None, None))
         left = inputs.scans.get("scan-left")
-        capture = ids[0] if ids and ids[0] else (left.id if left else None)
+        capture = fusion.capture_ids[0] or (left.id if left else None)
     else:
         steps = [s for s in ("scan-left", "scan-right") if s in inputs.scans]
         if not steps:
