@@ -102,18 +102,16 @@ def fusion_function():
 
 
 def fused_cloud(scans: dict, fuse) -> np.ndarray:
-    """The fusion stage's cloud of the two scans, in the true finger frame (mm).
-
-    The fused cloud is in the left scan's frame; the left scan's true pose maps it into the
-    finger frame, so the truth stays the phantom's. Raises PipelineError when not fused.
+    """The fusion stage's cloud of the two scans, in the true finger frame (mm; see
+    :func:`station.evaluation._fused.fused_in_finger_frame`). Raises PipelineError when not fused.
     """
     from core.errors import PipelineError
+    from station.evaluation._fused import fused_in_finger_frame
 
-    left, right = scans["scan-left"], scans["scan-right"]
-    result = fuse(left.cloud, right.cloud)
-    if result.fused is None:
+    result, points = fused_in_finger_frame(scans["scan-left"], scans["scan-right"], fuse)
+    if points is None:
         raise PipelineError(result.reason or "not fused")
-    return left.pose.inverse().apply(result.fused.points)
+    return points
 
 
 def random_pose(rng: np.random.Generator, max_deg: float) -> Pose:
