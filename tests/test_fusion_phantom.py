@@ -202,7 +202,6 @@ def test_stage_stores_the_cloud_and_the_figures(database, tmp_path, fused):  # n
         assert row.figures["points"] == len(fused.fused) and "stage_seconds" not in row.figures
         reasons = s.scalars(select(Result.reason).where(Result.stage == "fusion")).all()
         assert "not fused: test" in reasons
-    data = database.blobs.get_bytes(art.blob_sha256) if hasattr(database.blobs, "get_bytes") else None
-    if data is not None:
-        from core.io.pointcloud_io import parse_point_cloud
-        assert len(parse_point_cloud(data, "ply")) == len(fused.fused)
+        blob = art.blob_sha256
+    from core.io.pointcloud_io import parse_point_cloud
+    assert len(parse_point_cloud(database.blobs.read_bytes(blob), "ply")) == len(fused.fused)
