@@ -431,24 +431,23 @@ def _blend_band(a: AlignedScan, b: AlignedScan, side, band, band_a, band_b, cand
     e_right = b.points[band_b & edge_b[np.maximum(pb, 0)]]
     if len(e_left) == 0 or len(e_right) == 0:
         return []
+    if not (cand_a.any() or cand_b.any()):
+        return []
+    # both sides' candidates in one query (the four KD-trees are built once)
+    own = [(s.points[c], s.normals[c], s.depth[c], np.full(int(c.sum()), code))
+           for s, c, code in ((a, cand_a, SOURCE_LEFT), (b, cand_b, SOURCE_RIGHT))]
+    own_p, own_n, own_d, own_src = (np.concatenate(x) for x in zip(*own))
     v_left_idx, v_right_idx = np.flatnonzero(band_a), np.flatnonzero(band_b)
-    out = []
-    for s, cand in ((a, cand_a), (b, cand_b)):
-        if not cand.any():
-            continue
-        pc = s.points[cand]
-        i_l, i_r, w_l, w_r, d_pair = blend_points(pc, a.points[v_left_idx], b.points[v_right_idx],
-                                                  e_left, e_right)
-        jl, jr = v_left_idx[i_l], v_right_idx[i_r]
-        tot = w_l + w_r
-        ok = (tot > 1e-12) & (d_pair <= BLEND_MAX_PAIR_MM)
-        wl = np.where(ok, w_l / np.where(ok, tot, 1.0), 1.0)[:, None]
-        wr = 1.0 - wl
-        own = s.points[cand]
-        pts = np.where(ok[:, None], a.points[jl] * wl + b.points[jr] * wr, own)
-        nrm = np.where(ok[:, None], a.normals[jl] * wl + b.normals[jr] * wr, s.normals[cand])
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-        dep = np.where(ok, a.depth[jl] * wl[:, 0] + b.depth[jr] * wr[:, 0], s.depth[cand])
-        src = np.where(ok, SOURCE_BLENDED, SOURCE_LEFT if s is a else SOURCE_RIGHT)
-        out.append((pts, nrm, dep, src))
-    return out
+    i_l, i_r, w_l, w_r, d_pair = blend_points(own_p, a.points[v_left_idx], b.points[v_right_idx],
+                                              e_left, e_right)
+    jl, jr = v_left_idx[i_l], v_right_idx[i_r]
+    tot = w_l + w_r
+    ok = (tot > 1e-12) & (d_pair <= BLEND_MAX_PAIR_MM)
+    wl = np.where(ok, w_l / np.where(ok, tot, 1.0), 1.0)[:, None]
+    wr = 1.0 - wl
+    pts = np.where(ok[:, None], a.points[jl] * wl + b.points[jr] * wr, own_p)
+    nrm = np.where(ok[:, None], a.normals[jl] * wl + b.normals[jr] * wr, own_n)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    dep = np.where(ok, a.depth[jl] * wl[:, 0] + b.depth[jr] * wr[:, 0], own_d)
+    src = np.where(ok, SOURCE_BLENDED, own_src)
+    return [(pts, nrm, dep, src)]
