@@ -250,9 +250,8 @@ def test_mosaic_of_two_overlapping_patches_keeps_one_layer():
 
 def test_mosaic_skipped_when_one_scan_contains_the_other():
     pa, na, da = _patch(0.0, 9.0, 1)
-    pb, nb, db = pa[(pa[:, 0] > 3) & (pa[:, 0] < 6) & (pa[:, 1] > 2) & (pa[:, 1] < 6)], None, None
     sel = (pa[:, 0] > 3) & (pa[:, 0] < 6) & (pa[:, 1] > 2) & (pa[:, 1] < 6)
-    nb, db = na[sel], da[sel]
+    pb, nb, db = pa[sel], na[sel], da[sel]
     grid = shared_grid([pa, pb], 0.1)
     mos = mosaic(AlignedScan(pa, na, da, project(pa, na, da, grid)),
                  AlignedScan(pb, nb, db, project(pb, nb, db, grid)))
