@@ -16,7 +16,7 @@ from core.fusion.cylinder import axis_frame
 from core.fusion.ridges import fill_gaps
 from core.image import DEFAULT_PPI, MM_PER_INCH, FingerImage, ImageModality
 from core.pose import Pose
-from core.visualize import equalize_grey, fill_holes, finger_mask, normalise_depth
+from core.visualize import _bilinear, _fill_nearest, equalize_grey, fill_holes, finger_mask, normalise_depth
 
 #: Grid of the radius map the arc lengths are integrated on, mm (the shape, not the ridges).
 _COARSE_MM = 0.2
@@ -123,7 +123,7 @@ def _arc_lengths(phi: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
     known = (cnt > 0).reshape(h, w)
     rmap, region = fill_gaps(rmap, known, 1.5)
     rmap = np.where(region, rmap, np.nan)
-    filled = _fill_nearest(rmap)
+    filled = _fill_nearest(rmap, np.isfinite(rmap))
     sigma = _SMOOTH_MM / _COARSE_MM
     rs = cv2.GaussianBlur(filled.astype(np.float32), (0, 0), sigma).astype(np.float64)
     r_phi = np.gradient(rs, dphi, axis=1)
@@ -139,25 +139,3 @@ def _arc_lengths(phi: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[np.ndar
     umap = cu - cu[:, c_centre:c_centre + 1]
     vmap = -(cv_ - cv_[r_centre:r_centre + 1, :])                  # v grows toward the tip
     return _bilinear(umap, ci, ri), _bilinear(vmap, ci, ri)
-
-
-def _fill_nearest(values: np.ndarray) -> np.ndarray:
-    """NaN entries of a 2D map take the value of the nearest finite entry."""
-    from scipy.ndimage import distance_transform_edt
-
-    bad = ~np.isfinite(values)
-    if not bad.any():
-        return values
-    _, (ir, ic) = distance_transform_edt(bad, return_indices=True)
-    return values[ir, ic]
-
-
-def _bilinear(grid: np.ndarray, fx: np.ndarray, fy: np.ndarray) -> np.ndarray:
-    """Bilinear samples of a (H, W) grid at fractional (col, row), clamped to the grid."""
-    h, w = grid.shape
-    fx = np.clip(fx, 0.0, w - 1.001)
-    fy = np.clip(fy, 0.0, h - 1.001)
-    x0, y0 = fx.astype(np.int64), fy.astype(np.int64)
-    ax, ay = fx - x0, fy - y0
-    return ((grid[y0, x0] * (1 - ax) + grid[y0, x0 + 1] * ax) * (1 - ay)
-            + (grid[y0 + 1, x0] * (1 - ax) + grid[y0 + 1, x0 + 1] * ax) * ay)
