@@ -85,11 +85,14 @@ def phantom_scans(seed: int, kind, *, shape_model: str = "ellipse", near_circula
             for name in SCAN_SIDES}
 
 
+def in_finger_frame(scans: dict) -> dict[str, np.ndarray]:
+    """Each scan mapped into the true finger frame by its true pose: ``{name: (N, 3) mm}``."""
+    return {name: scan.pose.inverse().apply(scan.cloud.points) for name, scan in scans.items()}
+
+
 def phantom_clouds(seed: int, kind, **options) -> dict[str, np.ndarray]:
-    """The two side scans of a phantom, each mapped into the true finger frame by its true pose:
-    ``{name: (N, 3) mm}`` (options as :func:`phantom_scans`)."""
-    return {name: scan.pose.inverse().apply(scan.cloud.points)
-            for name, scan in phantom_scans(seed, kind, **options).items()}
+    """The two side scans of a phantom in the true finger frame (options as :func:`phantom_scans`)."""
+    return in_finger_frame(phantom_scans(seed, kind, **options))
 
 
 def fusion_function():
@@ -214,7 +217,7 @@ def run(args, progress) -> dict:
         progress(f"phantom {k + 1}/{args.n}: seed {seed}, {kind.value}")
         scans = phantom_scans(seed, kind, shape_model=args.shape, near_circular=args.near_circular,
                               spacing_mm=args.spacing)
-        clouds = {name: scan.pose.inverse().apply(scan.cloud.points) for name, scan in scans.items()}
+        clouds = in_finger_frame(scans)
         rng = np.random.default_rng([int(seed), 13])
         name = ("scan-left", "scan-right")[k % 2] if args.input == "single" else args.input
         label = f"{seed}:{kind.value}:{name}"
