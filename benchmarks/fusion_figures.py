@@ -18,7 +18,7 @@ import cv2
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.fusion import fuse  # noqa: E402
-from station.evaluation.fusion import pair_conditions, phantom_pair  # noqa: E402
+from station.evaluation.fusion import pair_conditions, phantom_pair, rms_to_truth  # noqa: E402
 from station.fusion_report import write_report  # noqa: E402
 
 
@@ -49,10 +49,7 @@ def main(argv=None) -> int:
     for path in tmp.iterdir():
         path.unlink()
     tmp.rmdir()
-    truth = left.pose @ right.pose.inverse()
-    import numpy as np
-    d = result.transform.apply(right.cloud.points) - truth.apply(right.cloud.points) if result.ok else None
-    summary["rms_to_truth_mm"] = float(np.sqrt(np.mean(np.sum(d ** 2, axis=1)))) if d is not None else None
+    summary["rms_to_truth_mm"] = rms_to_truth(result.transform, left, right) if result.ok else None
     summary["weak_relief"], summary["noise_mm"] = weak, [left.noise_mm, right.noise_mm]
     json.dump({k: v for k, v in summary.items() if k != "transform"}, sys.stdout, default=float)
     sys.stdout.write("\n")

@@ -17,16 +17,9 @@ from core.fusion.mosaic import SOURCE_BLENDED, SOURCE_LEFT, SOURCE_RIGHT
 from core.io.pointcloud_io import read_point_cloud, write_ply
 from core.phantom.scan import DEFAULT_SCAN_CONDITIONS, HARD_SCAN_CONDITIONS, ScanConditions
 from core.pointcloud import PointCloud
-from station.evaluation.fusion import pair_conditions, phantom_pair
+from station.evaluation.fusion import pair_conditions, phantom_pair, rms_to_truth
 
 SPACING_MM = 0.06
-
-
-def _rms_to_truth(result, left, right) -> float:
-    truth = left.pose @ right.pose.inverse()
-    p = right.cloud.points
-    d = transforms.apply(result.transform, p) - transforms.apply(truth, p)
-    return float(np.sqrt(np.mean(np.sum(d ** 2, axis=1))))
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +46,7 @@ def test_genuine_pair_is_fused_within_ridge_accuracy(pair, fused):
     surface, left, right = pair
     assert fused.ok and fused.reason is None
     assert fused.method == "minutiae" and fused.inliers >= 10
-    assert _rms_to_truth(fused, left, right) < 0.03
+    assert rms_to_truth(fused.transform, left, right) < 0.03
     assert fused.fusion_error_mm < 0.05
     assert fused.checks.ridge_correlation > 0.5
     # the fused cloud is one layer on the true surface, in the left scan's frame
@@ -78,7 +71,7 @@ def test_fallback_alone_registers_the_pair(pair):
     _, left, right = pair
     res = fuse(left.cloud, right.cloud, FusionParams(min_coarse_inliers=10 ** 6))
     assert res.ok and res.method == "ridge"
-    assert _rms_to_truth(res, left, right) < 0.05
+    assert rms_to_truth(res.transform, left, right) < 0.05
 
 
 def test_non_rigid_change_is_registered(pair):
@@ -93,7 +86,7 @@ def test_non_rigid_change_is_registered(pair):
     assert np.isclose(np.linalg.norm(moved.truth.displacement_mm, axis=1).max(), 0.03)
     res = fuse(left.cloud, moved.cloud)
     assert res.ok
-    assert _rms_to_truth(res, left, moved) < 0.05
+    assert rms_to_truth(res.transform, left, moved) < 0.05
 
 
 def test_scans_of_two_fingers_are_not_fused(pair, other_finger):

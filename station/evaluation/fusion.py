@@ -90,6 +90,15 @@ def _reference_seconds(cloud) -> tuple[float, float]:
     return time.perf_counter() - t0, time.process_time() - c0
 
 
+def rms_to_truth(transform, left, right) -> float:
+    """RMS distance (mm) between the right scan's points placed by ``transform`` (right -> left
+    scan frame) and by the truth (the two scans' true poses)."""
+    truth = left.pose @ right.pose.inverse()
+    p = right.cloud.points
+    diff = transforms.apply(transform, p) - transforms.apply(truth, p)
+    return float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1))))
+
+
 def measure_pair(surface, left, right, params: FusionParams, *, area: bool = True) -> dict:
     """Fuse one genuine pair and measure it against the truth (see the module docstring)."""
     ref_wall, ref_cpu = _reference_seconds(left.cloud)
@@ -104,9 +113,7 @@ def measure_pair(surface, left, right, params: FusionParams, *, area: bool = Tru
            "noise_mm": [left.noise_mm, right.noise_mm],
            "attempts": [c.to_dict() for c in res.diagnostics.attempts]}
     if res.transform is not None:
-        p = right.cloud.points
-        diff = transforms.apply(res.transform, p) - transforms.apply(truth, p)
-        fig["rms_to_truth_mm"] = float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1))))
+        fig["rms_to_truth_mm"] = rms_to_truth(res.transform, left, right)
         rel = Rotation.from_matrix(res.transform.rotation @ truth.rotation.T)
         fig["rotation_err_deg"] = float(np.degrees(rel.magnitude()))
     if not res.ok:
