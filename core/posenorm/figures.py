@@ -46,9 +46,12 @@ class _Panel:
         p = p[(p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)]
         if radius <= 1:
             self.img[p[:, 1], p[:, 0]] = colour
-        else:
-            for c in p:
-                cv2.circle(self.img, (int(c[0]), int(c[1])), radius, colour, -1, cv2.LINE_AA)
+            return
+        # discs of the radius at every point at once: the points' pixels dilated by a disc
+        spots = np.zeros((h, w), np.uint8)
+        spots[p[:, 1], p[:, 0]] = 1
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        self.img[cv2.dilate(spots, disc) > 0] = colour
 
     def line(self, x, y, colour, thickness: int = 2) -> None:
         cv2.polylines(self.img, [self.px(x, y).reshape(-1, 1, 2)], False, colour, thickness, cv2.LINE_AA)
