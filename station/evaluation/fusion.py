@@ -2,6 +2,9 @@
 
 Genuine pairs (the left and right scans of one phantom) give the registration error, the fusion
 error, double layers, the area gained and the times; impostor pairs (two phantoms) must be declined.
+
+core.fusion (and with it Open3D) is imported where it is used: ``fpstation eval`` imports every
+evaluation module to list them, so an import here would load Open3D for every command.
 """
 from __future__ import annotations
 
@@ -12,8 +15,6 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from core.finger import FingerKind
-from core.fusion import FusionParams, fuse, transforms
-from core.fusion.rolled import rolled_unwrap
 from core.image import MM_PER_INCH
 from station.evaluation import phantom_cases
 
@@ -93,6 +94,8 @@ def _reference_seconds(cloud) -> tuple[float, float]:
 def rms_to_truth(transform, left, right) -> float:
     """RMS distance (mm) between the right scan's points placed by ``transform`` (right -> left
     scan frame) and by the truth (the two scans' true poses)."""
+    from core.fusion import transforms
+
     truth = left.pose @ right.pose.inverse()
     p = right.cloud.points
     diff = transforms.apply(transform, p) - transforms.apply(truth, p)
@@ -101,6 +104,8 @@ def rms_to_truth(transform, left, right) -> float:
 
 def measure_pair(surface, left, right, params: FusionParams, *, area: bool = True) -> dict:
     """Fuse one genuine pair and measure it against the truth (see the module docstring)."""
+    from core.fusion import fuse, transforms
+
     ref_wall, ref_cpu = _reference_seconds(left.cloud)
     t0, c0 = time.perf_counter(), time.process_time()
     res = fuse(left.cloud, right.cloud, params)
@@ -138,6 +143,9 @@ def measure_pair(surface, left, right, params: FusionParams, *, area: bool = Tru
 
 def _areas(res, left, right) -> dict:
     """Rolled-image areas of the fused cloud and of each scan about the same axis (mm^2)."""
+    from core.fusion import transforms
+    from core.fusion.rolled import rolled_unwrap
+
     d = res.diagnostics
     fused = res.fused
     rolled = rolled_unwrap(fused.points, fused.normals, fused.attributes["depth"].astype(float), d.mosaic_pose)
@@ -161,6 +169,7 @@ def _median(values) -> float:
 
 def run(args, progress) -> dict:
     """Fuse every genuine pair, then the impostor pairs; medians and counts (see docs/pipeline/fusion.md)."""
+    from core.fusion import FusionParams
     from core.phantom.simulate import FULL, SMALL
 
     spacing = (FULL if args.profile == "full" else SMALL).scan_spacing_mm
@@ -186,6 +195,8 @@ def run(args, progress) -> dict:
 
 def _impostors(clouds, labels, params, count: int, progress) -> list[dict]:
     """Fuse the left scan of phantom k with the right scan of phantom k + offset."""
+    from core.fusion import fuse
+
     n = len(clouds)
     chosen = []
     for off in _IMPOSTOR_OFFSETS:
