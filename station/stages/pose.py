@@ -27,8 +27,6 @@ PARAMETERS = {"method": "ams", "n_slices": N_SLICES, "band": list(STABLE_BAND), 
               "input": "fused cloud, else scan-left, else scan-right"}
 #: Name and subtype of the normalised cloud artifact (kind ``cloud``).
 NORMALISED_NAME = NORMALISED_SUBTYPE = "pose-normalised"
-#: Artifact name of the fusion stage's cloud (station/stages/fusion.py, issue 12).
-FUSED_ARTIFACT = "fused-cloud"
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,6 +160,8 @@ def compute(inputs, upstream: dict, progress) -> PoseStageResult:
 def store(ctx, result: PoseStageResult) -> None:
     """Runner entry (main process): the result row and the normalised cloud, linked to the scan
     whose frame the pose is in and, for a fused cloud, to the fusion stage's cloud artifact."""
+    from station.stages.fusion import ARTIFACT_NAME as FUSED_ARTIFACT
+
     capture = ctx.capture_id(result.capture) if result.capture else None
     source_artifact = ctx.artifact_id(FUSED_ARTIFACT) if result.source == "fusion" else None
     store_pose(ctx.database, ctx.finger_id, result, session_id=ctx.session_id,
