@@ -157,7 +157,7 @@ def orientation_std(ellipse: SectionEllipse, points: np.ndarray,
         pts = pts[np.linspace(0, len(pts) - 1, 1000).astype(np.int64)]
     r0 = ellipse_residuals(ellipse, pts)
     base = np.array([ellipse.centre[0], ellipse.centre[1], ellipse.major, ellipse.minor, ellipse.angle])
-    steps = np.array([1e-4, 1e-4, 1e-4, 1e-4, 1e-5]) * np.array([1, 1, 1, 1, 1])
+    steps = np.array([1e-4, 1e-4, 1e-4, 1e-4, 1e-5])      # centre, a, b (mm), angle (rad)
     jac = np.empty((len(pts), 5))
     for k in range(5):
         p = base.copy()
