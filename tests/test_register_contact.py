@@ -236,3 +236,24 @@ def test_impostor_fingers_are_the_others_or_the_next_k_cyclically():
     offered = [cj for ci in range(7) for cj in impostor_fingers(ci, 7, 3)]
     assert all(cj != ci for ci in range(7) for cj in impostor_fingers(ci, 7, 3))
     assert sorted(set(offered.count(c) for c in range(7))) == [3]
+
+
+def test_stage_gallery_is_the_fused_cloud_when_fusion_fused():
+    """The fusion stage's result gives the gallery when it fused (its PLY read once), else the
+    left scan."""
+    from core.io.pointcloud_io import ply_bytes
+    from core.pointcloud import PointCloud
+    from station.stages import contact_registration as stage
+    from station.stages.fusion import FusionStageResult
+
+    rng = np.random.default_rng(0)
+    fused_pts, scan_pts = rng.normal(size=(50, 3)), rng.normal(size=(40, 3))
+    inputs = SimpleNamespace(scans={"scan-left": SimpleNamespace(id="s")},
+                             load_scan=lambda step: PointCloud(scan_pts))
+    fused = FusionStageResult(True, None, ply_bytes(PointCloud(fused_pts)), "minutiae", 20, 0.01, 0.02)
+    cloud, name = stage._gallery_cloud(inputs, {"fusion": fused})
+    assert name == "fused" and np.allclose(cloud.points, fused_pts, atol=1e-4)
+    not_fused = FusionStageResult(False, "not fused: ...", None, "none", 0, None, None)
+    cloud, name = stage._gallery_cloud(inputs, {"fusion": not_fused})
+    assert name == "scan-left" and len(cloud.points) == 40
+    assert stage._gallery_cloud(inputs, {})[1] == "scan-left"

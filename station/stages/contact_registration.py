@@ -16,8 +16,8 @@ from station.stored_figures import number, reproducible
 NAME = "contact-registration"
 TITLE = "register the contact frames against the 3D finger"
 REQUIRES: tuple[str, ...] = ()
-#: A fusion result with a ``cloud`` attribute (a PointCloud in the finger's frame) is used as the
-#: gallery when the runner passes one; otherwise the left scan (else the right one) alone.
+#: The fusion result's ``cloud`` (FusionStageResult.cloud: a PointCloud in the finger's frame) is
+#: the gallery when the runner passes one that fused; otherwise the left scan (else the right one).
 USES: tuple[str, ...] = ("fusion",)
 PARAMETERS = {"method": "pose-aware-unwrapping", "frames": 8, "ppi": 500.0}
 #: Subtype of the stored pose-aware images.
@@ -79,8 +79,10 @@ def _declined(reason: str) -> Exception:
 
 def _gallery_cloud(inputs, upstream: dict):
     fused = upstream.get("fusion") if upstream else None
-    if fused is not None and getattr(fused, "cloud", None) is not None:
-        return fused.cloud, "fused"
+    # FusionStageResult.cloud parses the fused PLY on every read: read it once
+    cloud = getattr(fused, "cloud", None) if fused is not None else None
+    if cloud is not None:
+        return cloud, "fused"
     for step in ("scan-left", "scan-right"):
         if step in inputs.scans:
             return inputs.load_scan(step), step
