@@ -306,16 +306,33 @@ def test_wide_lens_photo_is_registered_with_its_distortion(finger):
     assert truth_errors(reg, ph, surface)["reproj_ridges"] < 0.5
 
 
-def test_stage_takes_the_fused_cloud_when_fusion_fused(finger):
-    """The fusion stage's result carries its cloud as PLY bytes; a finger that was not fused
-    gives None (the stage then falls back to the left scan)."""
+def test_stage_takes_the_fused_cloud_when_fusion_fused(finger, monkeypatch):
+    """The fusion stage's result carries its cloud as PLY bytes (FusionStageResult.cloud); a
+    finger that was not fused, or no fusion result, gives the left scan."""
+    import core.io.image_io
     from core.io.pointcloud_io import ply_bytes
-    from station.stages.contactless_registration import _fused_cloud
+    from core.pointcloud import PointCloud
+    from station.stages import contactless_registration as stage
+    from station.stages.fusion import FusionStageResult
+
     cloud = finger["cloud"]
-    got = _fused_cloud(SimpleNamespace(fused=True, ply=ply_bytes(cloud)))
-    assert np.allclose(got.points, cloud.points, atol=1e-4)
-    assert _fused_cloud(SimpleNamespace(fused=False, ply=None, reason="not fused: ...")) is None
-    assert _fused_cloud(None) is None
+    scan = PointCloud(np.asarray(cloud.points)[:100])
+    used = []
+    monkeypatch.setattr(core.io.image_io, "read_image_array", lambda path: (np.zeros((4, 4), np.uint8), None))
+    monkeypatch.setattr(stage, "register_photos",
+                        lambda c, photos, *, cloud_name, **kw: used.append((c, cloud_name, kw["fallback"])))
+    inputs = SimpleNamespace(photos={"photo-frontal": SimpleNamespace(id="cap-1")}, scans={"scan-left": "s"},
+                             check=lambda ref: ref, load_scan=lambda step: scan)
+    fused = FusionStageResult(True, None, ply_bytes(cloud), "minutiae", 20, 0.01, 0.02)
+    stage.compute(inputs, {"fusion": fused}, None)
+    got, name, fallback = used.pop()
+    assert name == "fusion" and np.allclose(got.points, cloud.points, atol=1e-4)
+    assert fallback() is scan                                  # a photo it does not register
+    not_fused = FusionStageResult(False, "not fused: ...", None, "none", 0, None, None)
+    for upstream in ({"fusion": not_fused}, {}):
+        stage.compute(inputs, upstream, None)
+        got, name, fallback = used.pop()
+        assert got is scan and name == "scan-left" and fallback is None
 
 
 def test_stage_falls_back_to_the_left_scan_when_the_fused_cloud_does_not_register(finger):

@@ -135,26 +135,10 @@ def register_photos(cloud, photos: dict, *, cloud_name: str, params=None, progre
             pairs = encode_image(draw_pairs(rgb, reg), "jpeg", ppi=None, quality=85)
         s = reg.summary()
         out.append(PhotoResult(step, capture_id, reg.registered, reg.reason, reg.model, s["camera"],
-                               reg.inliers, _finite(reg.reprojection_error_px),
-                               _finite(reg.reprojection_error_periods), s["checks"], dict(reg.dense),
+                               reg.inliers, number(reg.reprojection_error_px),
+                               number(reg.reprojection_error_periods), s["checks"], dict(reg.dense),
                                dict(reg.timings), bridged, png, sidecar, pairs, used))
     return ContactlessResult(cloud_name, tuple(out), t_ref)
-
-
-def _finite(x) -> float | None:
-    return float(x) if x is not None and np.isfinite(x) else None
-
-
-def _fused_cloud(fusion):
-    """The fusion stage's cloud (in the left scan's frame), or None when it did not fuse: its
-    result carries the cloud as ``cloud`` (a PointCloud) or as binary PLY bytes ``ply``."""
-    if fusion is None or getattr(fusion, "fused", True) is False:
-        return None
-    cloud = getattr(fusion, "cloud", None)
-    if cloud is None and getattr(fusion, "ply", None):
-        from core.io.pointcloud_io import parse_point_cloud
-        cloud = parse_point_cloud(fusion.ply, "ply", name="fused cloud")
-    return cloud
 
 
 def compute(inputs, upstream: dict, progress) -> ContactlessResult:
@@ -166,7 +150,8 @@ def compute(inputs, upstream: dict, progress) -> ContactlessResult:
     steps = [s for s in PHOTO_STEPS if s in inputs.photos]
     if not steps:
         raise StageDeclined("not registered: all three photos were skipped")
-    cloud = _fused_cloud(upstream.get("fusion") if upstream else None)
+    fusion = upstream.get("fusion") if upstream else None
+    cloud = fusion.cloud if fusion is not None else None      # FusionStageResult: None unless fused
     cloud_name = "fusion"
     if cloud is None:
         scan = next((s for s in ("scan-left", "scan-right") if s in inputs.scans), None)
