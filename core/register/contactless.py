@@ -564,11 +564,13 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
         return fail(why, photo_m=photo_m, initial=n0, rounds=rounds, period=period)
     thr = params.inlier_periods * period
     dense_info: dict = {}
+    # the photo's ridge channel, low-passed to the unwrapped image's resolution: for the dense
+    # rounds and the bridge (which then need not blur it again: photo_scale 1)
+    grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
+    if pre.scale < 1.0:
+        grey = cv2.GaussianBlur(grey, (0, 0), 0.5 / pre.scale)
     if params.dense_rounds > 0:
         t1 = _now()
-        grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
-        if pre.scale < 1.0:
-            grey = cv2.GaussianBlur(grey, (0, 0), 0.5 / pre.scale)
         camera, dense_info = _dense_refine(camera, grey, pre, reference, uv[pairs[:, 0]], angle[pairs[:, 0]],
                                            reference.points[pairs[:, 1]], size, period, params, levels)
         _lap(timings, cpu, "dense", t1)
@@ -600,8 +602,7 @@ def register_photo(rgb: np.ndarray, reference: Reference3D, *,
     bridged = None
     if reason is None and bridge:
         t1 = _now()
-        grey = rgb[..., :3].astype(np.float32) @ pre.channel_weights
-        bridged = bridge_photo(grey, pre.photo_valid, reference, camera, photo_scale=pre.scale)
+        bridged = bridge_photo(grey, pre.photo_valid, reference, camera, photo_scale=1.0)
         _lap(timings, cpu, "bridge", t1)
     _lap(timings, cpu, "total", t0)
     return ContactlessRegistration(reason is None, reason, camera, params.model, int(len(pairs)), pairs,
