@@ -217,15 +217,6 @@ def test_evaluation_reports_the_issue_figures(cases, monkeypatch):
     assert json.dumps(fig)                      # JSON-ready
 
 
-def test_evaluation_says_fused_is_not_available_until_fusion_exists():
-    from station.evaluation import contact as ev
-
-    if ev._fused_available():
-        pytest.skip("core.fusion exists")
-    fig = ev.run(SimpleNamespace(cloud="fused"), lambda message: None)
-    assert fig["available"] is False and "not available" in fig["reason"]
-
-
 def test_impostor_fingers_are_the_others_or_the_next_k_cyclically():
     from station.evaluation.contact import impostor_fingers
 

@@ -236,16 +236,6 @@ def test_register_photo_command(tmp_path, finger, other_photo):
     assert "not registered:" in run.stdout
 
 
-def test_eval_fused_cloud_says_not_available():
-    import importlib.util
-    if importlib.util.find_spec("core.fusion") is not None:
-        pytest.skip("core.fusion is on this branch: --cloud fused runs the fusion")
-    from station.evaluation import contactless
-    args = SimpleNamespace(cloud="fused", seed=1, n=1, kind=None)
-    out = contactless.run(args, lambda _m: None)
-    assert out["available"] is False and "not available" in out["reason"]
-
-
 def test_stage_stores_one_result_per_photo(tmp_path, finger, other_photo):
     """compute's pure part on two photos (one of another finger), stored through db.importer into
     a real SQLite database: one result per photo linked to it, artifacts for the registered one."""

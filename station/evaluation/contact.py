@@ -182,14 +182,6 @@ def build_case(seed: int, kind: FingerKind, args) -> Case:
     return Case(int(seed), kind, gallery, to_cloud, frames, chosen)
 
 
-def _fused_available() -> bool:
-    try:
-        import core.fusion  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 # ---------------------------------------------------------------------------- figures
 
 def _median(values) -> float:
@@ -217,10 +209,6 @@ def pose_aware_score(reg) -> float:
 
 
 def run(args, progress) -> dict:
-    if args.cloud == "fused" and not _fused_available():
-        return {"cloud": "fused", "available": False,
-                "reason": "not available: the fusion stage (core.fusion) is not on this branch yet; "
-                          "use --cloud truth-fused"}
     t_start = time.perf_counter()
     ex = get_extractor("fpstation", keep_maps=True)
     params = ContactParams(boundary_term=not getattr(args, "no_boundary_term", False))

@@ -157,13 +157,6 @@ def run(args, progress) -> dict:
     from core.register.contactless import RegistrationParams, register_photo
     from core.register.finger3d import prepare_reference
 
-    if args.cloud == "fused":
-        try:
-            from core.fusion import fuse  # noqa: F401
-        except ImportError:
-            return {"cloud": "fused", "available": False,
-                    "reason": "not available: the fusion stage (core.fusion) has not landed on this "
-                              "branch; use --cloud truth-fused"}
     params = RegistrationParams(model=args.model, dense_rounds=0 if args.no_dense else RegistrationParams.dense_rounds,
                                 flow_fallback=not args.no_dense)
     fingers, photos, impostors = [], [], []
