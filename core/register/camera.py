@@ -13,6 +13,7 @@ import scipy.linalg
 from scipy.optimize import least_squares
 
 from core.errors import InputError
+from core.register.scaled_ortho import rotation_error_deg  # noqa: F401  (cam.rotation_error_deg)
 
 #: Fewest 2D-3D pairs that determine P (11 degrees of freedom, two equations a pair).
 MIN_DLT_PAIRS = 6
@@ -489,12 +490,6 @@ def _rodrigues(rvec: np.ndarray) -> np.ndarray:
     k = np.asarray(rvec, float) / theta
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     return np.eye(3) + np.sin(theta) * kx + (1.0 - np.cos(theta)) * (kx @ kx)
-
-
-def rotation_error_deg(R1: np.ndarray, R2: np.ndarray) -> float:
-    """Angle (degrees) of the rotation ``R1^T R2``."""
-    c = (np.trace(np.asarray(R1).T @ np.asarray(R2)) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def refine_weighted(camera: Camera, xyz: np.ndarray, uv: np.ndarray, weights: np.ndarray,
