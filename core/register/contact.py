@@ -22,7 +22,7 @@ from core.minutiae.match import match
 from core.pose import Pose
 from core.register.align2d import Rigid2D, crop_region, fit_rigid, warp_to_frame
 from core.register.deformation import DeformationField, deformation_field, empty_field
-from core.register.gallery import GalleryFinger, lift, move_to_pose, unwrap_moved
+from core.register.gallery import NEAR_CONTACT_DEPTH_MM, GalleryFinger, lift, move_to_pose, unwrap_moved
 from core.register.scaled_ortho import PoseFit, platen_mm, ransac_pose, refine_pose
 from core.views import Rendering
 
@@ -65,7 +65,7 @@ class ContactParams:
     min_inlier_fraction: float = 0.4
     max_rms_px: float = 6.0
     max_rounds: int = 3
-    near_contact_depth_mm: float = 3.0
+    near_contact_depth_mm: float = NEAR_CONTACT_DEPTH_MM
     crop_margin_px: int = 8
     boundary_points: int = 80
     boundary_term: bool = True
