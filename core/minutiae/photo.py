@@ -542,7 +542,7 @@ def preprocess_photo(rgb: np.ndarray, *, target_period_px: float | None = None,
     highlights_full = np.zeros((h, w), bool)
     highlights = highlight_mask(crop)
     photo_period_px = period if np.isfinite(period) else target / scale
-    highlights |= crease_mask(_grey(crop), cmask & ~highlights, photo_period_px)
+    highlights |= crease_mask(grey, cmask & ~highlights, photo_period_px)
     highlights_full[y0:y1, x0:x1] = highlights
     valid = cmask & ~highlights
     # channel weights on a half-size crop (the band-pass is linear: weigh first, filter after)
