@@ -83,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
         if focal is None:
             raise UsageError(f"{args.photo} has no EXIF FocalLengthIn35mmFilm; give --focal-px or drop --exif")
     model = "pnp" if focal is not None else args.model
-    params = RegistrationParams(model=model, focal_px=focal, dense_rounds=0 if args.minutiae_only else 2,
-                                flow_fallback=not args.minutiae_only)
+    params = RegistrationParams(model=model, focal_px=focal, flow_fallback=not args.minutiae_only,
+                                dense_rounds=0 if args.minutiae_only else RegistrationParams.dense_rounds)
     t0 = time.perf_counter()
     reference = prepare_reference(cloud)
     t_ref = time.perf_counter() - t0
