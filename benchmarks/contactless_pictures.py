@@ -20,24 +20,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from core.finger import FingerKind  # noqa: E402
-from core.register.contactless import camera_errors, register_photo  # noqa: E402
+from core.register.contactless import register_photo  # noqa: E402
 from core.register.drawing import draw_reprojection  # noqa: E402
 from core.register.finger3d import prepare_reference  # noqa: E402
 from station.evaluation import KIND_CYCLE  # noqa: E402
-from station.evaluation.contactless import phantom_finger  # noqa: E402
+from station.evaluation.contactless import phantom_finger, true_minutia_errors  # noqa: E402
 
 
 def _seeds(text: str) -> list[int]:
     a, _, b = text.partition("-")
     return list(range(int(a), int(b or a) + 1))
-
-
-def _errors_periods(reg, ph, surface) -> np.ndarray:
-    m = surface.minutiae_3d()
-    vis = np.asarray(ph.minutiae_visible, bool)
-    err = camera_errors(reg.camera, ph.minutiae_px[vis], m.positions[vis])
-    depth = -ph.pose.apply(m.positions[vis])[:, 2]
-    return err / (ph.K[0, 0] * float(np.median(surface.pattern.period_mm)) / depth)
 
 
 def histogram(values: dict, path: Path, top: float = 1.5, bins: int = 30) -> None:
@@ -92,7 +84,7 @@ def main(argv=None) -> int:
                 reg = register_photo(ph.rgb, ref)
                 if not reg.registered:
                     continue
-                errors["hard" if hard else "default"] += list(_errors_periods(reg, ph, data["surface"]))
+                errors["hard" if hard else "default"] += list(true_minutia_errors(reg, ph, data["surface"])[1])
                 if k == 0 and not hard and ph.name == "photo-left":
                     vis = np.asarray(ph.minutiae_visible, bool)
                     pic = draw_reprojection(ph.rgb, reg, ref, true_px=ph.minutiae_px[vis])

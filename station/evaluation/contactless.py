@@ -113,27 +113,35 @@ def _fused_cloud(scans):
 
 # ------------------------------------------------------------------------------------- figures
 
-def truth_errors(reg, photo, surface) -> dict:
-    """Errors of a registered camera against the phantom's truth.
-
-    Returns reprojection of the visible true 3D minutiae (pixels and local ridge periods: the
-    true period at each minutia magnified by f / depth), relative focal error and rotation error.
-    """
-    from core.phantom.photo import CV_FROM_SENSOR
-    from core.register import camera as cam
+def true_minutia_errors(reg, photo, surface) -> tuple[np.ndarray, np.ndarray]:
+    """Reprojection errors of the photo's visible true 3D minutiae under a registered camera:
+    (N,) pixels and (N,) local ridge periods (the true period at each minutia magnified by
+    f / depth)."""
     from core.register.contactless import camera_errors
 
     m = surface.minutiae_3d()
     vis = np.asarray(photo.minutiae_visible, bool)
-    c = reg.camera
-    err = camera_errors(c, photo.minutiae_px[vis], m.positions[vis])
+    err = camera_errors(reg.camera, photo.minutiae_px[vis], m.positions[vis])
     depth = (photo.pose.apply(m.positions[vis]))[:, 2] * -1.0
     period_mm = float(np.median(surface.pattern.period_mm))
-    local_period = photo.K[0, 0] * period_mm / depth
+    return err, err / (photo.K[0, 0] * period_mm / depth)
+
+
+def truth_errors(reg, photo, surface) -> dict:
+    """Errors of a registered camera against the phantom's truth.
+
+    Returns reprojection of the visible true 3D minutiae (pixels and local ridge periods:
+    :func:`true_minutia_errors`), relative focal error and rotation error.
+    """
+    from core.phantom.photo import CV_FROM_SENSOR
+    from core.register import camera as cam
+
+    err, err_periods = true_minutia_errors(reg, photo, surface)
+    c = reg.camera
     f_est = float(np.sqrt(c.focal_px[0] * c.focal_px[1]))
     R_true = CV_FROM_SENSOR @ photo.pose.rotation
     return {"reproj_px": float(np.median(err)) if len(err) else float("inf"),
-            "reproj_ridges": float(np.median(err / local_period)) if len(err) else float("inf"),
+            "reproj_ridges": float(np.median(err_periods)) if len(err) else float("inf"),
             "focal_rel_err": abs(f_est - photo.K[0, 0]) / photo.K[0, 0],
             "rotation_err_deg": cam.rotation_error_deg(c.R, R_true)}
 
