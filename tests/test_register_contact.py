@@ -248,3 +248,24 @@ def test_stage_gallery_is_the_fused_cloud_when_fusion_fused():
     cloud, name = stage._gallery_cloud(inputs, {"fusion": not_fused})
     assert name == "scan-left" and len(cloud.points) == 40
     assert stage._gallery_cloud(inputs, {})[1] == "scan-left"
+
+
+def test_evaluation_fused_gallery_is_the_fusion_or_the_left_scan(monkeypatch):
+    """--cloud fused: the fusion's cloud (in the left scan's frame, so the left scan's pose maps
+    the finger frame to it), or the left scan where the scans were not fused."""
+    import core.fusion
+    from core.pointcloud import PointCloud
+    from core.pose import Pose
+    from station.evaluation import contact as ev
+
+    g = np.mgrid[-5:5:0.1, -8:8:0.1].reshape(2, -1).T
+    pts = np.c_[g, -0.05 * (g ** 2).sum(axis=1)]
+    left = SimpleNamespace(cloud=PointCloud(pts), pose=Pose(translation=np.array([1.0, 2.0, 3.0])))
+    right = SimpleNamespace(cloud=PointCloud(pts + 1.0), pose=Pose())
+    fused = PointCloud(np.r_[pts, pts[:10] + 0.01])
+    monkeypatch.setattr(core.fusion, "fuse", lambda a, b: SimpleNamespace(fused=fused))
+    cloud, depth, to_cloud, _ = ev.gallery_cloud([left, right], "fused")
+    assert cloud is fused and len(depth.depth) == len(fused.points) and to_cloud is left.pose
+    monkeypatch.setattr(core.fusion, "fuse", lambda a, b: SimpleNamespace(fused=None, reason="not fused"))
+    cloud, depth, to_cloud, _ = ev.gallery_cloud([left, right], "fused")
+    assert cloud is left.cloud and to_cloud is left.pose

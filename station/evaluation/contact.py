@@ -132,17 +132,25 @@ class Outcome:
 def gallery_cloud(scans, mode: str) -> tuple[PointCloud, LocalDepth, Pose, tuple[float, float]]:
     """The gallery cloud of a phantom: ``truth-fused`` puts both scans in the finger frame by
     their true poses (local depth computed per scan in its own frame, then carried);
-    ``single`` is the left scan in its scanner frame.
+    ``single`` is the left scan in its scanner frame; ``fused`` is the fusion stage's cloud
+    (:func:`core.fusion.fuse`, in the left scan's frame), or the left scan where the scans were
+    not fused (as the pipeline stage does).
 
     Returns
     -------
     (PointCloud, LocalDepth, Pose finger -> cloud frame, (wall, CPU) seconds of the depth)
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    if mode == "single":
-        scan = scans[0]
-        ld = local_depth(scan.cloud)
-        return scan.cloud, ld, scan.pose, (time.perf_counter() - t0, time.process_time() - c0)
+    if mode in ("single", "fused"):
+        cloud = scans[0].cloud
+        if mode == "fused":
+            from core.fusion import fuse
+
+            fused = fuse(scans[0].cloud, scans[1].cloud).fused
+            cloud = fused if fused is not None else cloud
+            t0, c0 = time.perf_counter(), time.process_time()       # the depth's time only
+        ld = local_depth(cloud)
+        return cloud, ld, scans[0].pose, (time.perf_counter() - t0, time.process_time() - c0)
     if mode != "truth-fused":
         raise ValueError(mode)
     pts, parts = [], []
