@@ -217,15 +217,6 @@ def test_evaluation_reports_the_issue_figures(cases, monkeypatch):
     assert json.dumps(fig)                      # JSON-ready
 
 
-def test_evaluation_says_fused_is_not_available_until_fusion_exists():
-    from station.evaluation import contact as ev
-
-    if ev._fused_available():
-        pytest.skip("core.fusion exists")
-    fig = ev.run(SimpleNamespace(cloud="fused"), lambda message: None)
-    assert fig["available"] is False and "not available" in fig["reason"]
-
-
 def test_impostor_fingers_are_the_others_or_the_next_k_cyclically():
     from station.evaluation.contact import impostor_fingers
 
@@ -236,3 +227,45 @@ def test_impostor_fingers_are_the_others_or_the_next_k_cyclically():
     offered = [cj for ci in range(7) for cj in impostor_fingers(ci, 7, 3)]
     assert all(cj != ci for ci in range(7) for cj in impostor_fingers(ci, 7, 3))
     assert sorted(set(offered.count(c) for c in range(7))) == [3]
+
+
+def test_stage_gallery_is_the_fused_cloud_when_fusion_fused():
+    """The fusion stage's result gives the gallery when it fused (its PLY read once), else the
+    left scan."""
+    from core.io.pointcloud_io import ply_bytes
+    from core.pointcloud import PointCloud
+    from station.stages import contact_registration as stage
+    from station.stages.fusion import FusionStageResult
+
+    rng = np.random.default_rng(0)
+    fused_pts, scan_pts = rng.normal(size=(50, 3)), rng.normal(size=(40, 3))
+    inputs = SimpleNamespace(scans={"scan-left": SimpleNamespace(id="s")},
+                             load_scan=lambda step: PointCloud(scan_pts))
+    fused = FusionStageResult(True, None, ply_bytes(PointCloud(fused_pts)), "minutiae", 20, 0.01, 0.02)
+    cloud, name = stage._gallery_cloud(inputs, {"fusion": fused})
+    assert name == "fused" and np.allclose(cloud.points, fused_pts, atol=1e-4)
+    not_fused = FusionStageResult(False, "not fused: ...", None, "none", 0, None, None)
+    cloud, name = stage._gallery_cloud(inputs, {"fusion": not_fused})
+    assert name == "scan-left" and len(cloud.points) == 40
+    assert stage._gallery_cloud(inputs, {})[1] == "scan-left"
+
+
+def test_evaluation_fused_gallery_is_the_fusion_or_the_left_scan(monkeypatch):
+    """--cloud fused: the fusion's cloud (in the left scan's frame, so the left scan's pose maps
+    the finger frame to it), or the left scan where the scans were not fused."""
+    import core.fusion
+    from core.pointcloud import PointCloud
+    from core.pose import Pose
+    from station.evaluation import contact as ev
+
+    g = np.mgrid[-5:5:0.1, -8:8:0.1].reshape(2, -1).T
+    pts = np.c_[g, -0.05 * (g ** 2).sum(axis=1)]
+    left = SimpleNamespace(cloud=PointCloud(pts), pose=Pose(translation=np.array([1.0, 2.0, 3.0])))
+    right = SimpleNamespace(cloud=PointCloud(pts + 1.0), pose=Pose())
+    fused = PointCloud(np.r_[pts, pts[:10] + 0.01])
+    monkeypatch.setattr(core.fusion, "fuse", lambda a, b: SimpleNamespace(fused=fused))
+    cloud, depth, to_cloud, _ = ev.gallery_cloud([left, right], "fused")
+    assert cloud is fused and len(depth.depth) == len(fused.points) and to_cloud is left.pose
+    monkeypatch.setattr(core.fusion, "fuse", lambda a, b: SimpleNamespace(fused=None, reason="not fused"))
+    cloud, depth, to_cloud, _ = ev.gallery_cloud([left, right], "fused")
+    assert cloud is left.cloud and to_cloud is left.pose
