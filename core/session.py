@@ -641,9 +641,13 @@ class SessionProblem:
 class Session:
     """A recorded session read from disk (see :func:`read_session`)."""
 
-    def __init__(self, folder: Path, manifest: SessionManifest):
+    def __init__(self, folder: Path, manifest: SessionManifest,
+                 manifest_bytes: bytes | None = None):
         self.folder = Path(folder).resolve()
         self.manifest = manifest
+        #: The manifest file as read (``manifest`` was parsed from these very bytes): hash or
+        #: store these, not a second read of the file, which a live writer may have replaced.
+        self.manifest_bytes = manifest_bytes
 
     def __repr__(self) -> str:
         return f"Session({str(self.folder)!r}, id={self.manifest.session_id!r})"
@@ -718,7 +722,7 @@ class Session:
         return self.folder / key
 
 
-def _load_manifest(folder: Path) -> SessionManifest:
+def _load_manifest(folder: Path) -> tuple[SessionManifest, bytes]:
     path = folder / MANIFEST_NAME
     if not folder.is_dir():
         raise SessionFormatError(f"{folder}: not a folder; a recorded session is a folder "
@@ -730,7 +734,7 @@ def _load_manifest(folder: Path) -> SessionManifest:
                                  "manifest was lost)") from None
     except OSError as exc:
         raise SessionFormatError(f"{path}: cannot be read: {exc}") from exc
-    return SessionManifest.from_json(raw, source=str(path))
+    return SessionManifest.from_json(raw, source=str(path)), raw
 
 
 def _listed_files(manifest: SessionManifest) -> list[tuple[str, str, int | None]]:
@@ -812,13 +816,13 @@ def read_session(folder: str | os.PathLike, *, verify: bool = True) -> Session:
         names the file relative to the session and the expected and actual values.
     """
     folder = Path(folder)
-    manifest = _load_manifest(folder)
+    manifest, raw = _load_manifest(folder)
     problems = _check_files(folder, manifest, hashes=verify)
     if problems:
         more = f" (and {len(problems) - 1} more problems; run verify_session for the list)" \
             if len(problems) > 1 else ""
         raise SessionIntegrityError(problems[0].message + more)
-    return Session(folder, manifest)
+    return Session(folder, manifest, raw)
 
 
 def verify_session(folder: str | os.PathLike) -> list[SessionProblem]:
@@ -831,7 +835,7 @@ def verify_session(folder: str | os.PathLike) -> list[SessionProblem]:
     """
     folder = Path(folder)
     try:
-        manifest = _load_manifest(folder)
+        manifest, _raw = _load_manifest(folder)
     except SessionFormatError as exc:
         return [SessionProblem("format", MANIFEST_NAME, str(exc))]
     problems = _check_files(folder, manifest, hashes=True)

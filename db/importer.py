@@ -159,14 +159,9 @@ def _read(folder: Path) -> _Plan:
     """Read and fully verify the session (every hash) before anything is written."""
     try:
         session = read_session(folder, verify=True)
-        manifest_bytes = (folder / MANIFEST_NAME).read_bytes()
     except SessionError as exc:
         raise ImportRefusedError(f"{exc}; nothing of the session was imported") from exc
-    except OSError as exc:
-        raise ImportRefusedError(f"{folder / MANIFEST_NAME}: cannot be read: {exc}") from exc
-    if type(session.manifest).from_json(manifest_bytes) != session.manifest:
-        raise ImportRefusedError(f"{folder / MANIFEST_NAME} changed while it was read; try again")
-    return _Plan(session, manifest_bytes)
+    return _Plan(session, session.manifest_bytes)
 
 
 def import_session(database: Database, folder: str | os.PathLike, *,

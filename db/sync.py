@@ -7,7 +7,6 @@ progress").
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,21 +54,14 @@ def sync_session(database: Database, folder: str | os.PathLike) -> SyncResult:
         Not a session, or a session stored with other content that this one does not extend.
     """
     folder = Path(folder)
-    for attempt in range(20):   # the station's writer may rewrite the manifest meanwhile
-        try:
-            session = read_session(folder, verify=False)
-            manifest_bytes = (folder / MANIFEST_NAME).read_bytes()
-        except SessionError as exc:
-            raise ImportRefusedError(f"{exc}; nothing of the session was stored") from exc
-        except OSError as exc:
-            raise ImportRefusedError(f"{folder / MANIFEST_NAME}: cannot be read: {exc}") from exc
-        m = session.manifest
-        if SessionManifest.from_json(manifest_bytes) == m:
-            break
-        time.sleep(0.05)
-    else:
-        raise ImportRefusedError(f"{folder / MANIFEST_NAME} kept changing while it was read; "
-                                 "try again")
+    try:
+        # One read of the manifest (the writer replaces it atomically): the bytes stored are
+        # the ones parsed, even while the station records the next finger.
+        session = read_session(folder, verify=False)
+    except SessionError as exc:
+        raise ImportRefusedError(f"{exc}; nothing of the session was stored") from exc
+    m = session.manifest
+    manifest_bytes = session.manifest_bytes
     from core.capture import sha256_bytes
     manifest_sha = sha256_bytes(manifest_bytes)
 

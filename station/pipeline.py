@@ -641,7 +641,7 @@ class PipelineRunner:
                 if v[0] == StageState.QUEUED:
                     self._set(job, key, StageState.CANCELLED, message="cancelled by the operator")
             return
-        synced = _sync_settled(self.database, job.folder, sync_session)
+        synced = sync_session(self.database, job.folder)
         session = read_session(job.folder, verify=False)
         job.session_uid = session.manifest.session_id
         inputs = FingerInputs.from_session(session, job.position)
@@ -764,20 +764,6 @@ class PipelineRunner:
         from db.importer import finish_run
         run_id = self._start_run(job, key)
         finish_run(self.database, run_id, status="failed", error_message=message)
-
-
-def _sync_settled(database, folder, sync_session, tries: int = 5):
-    """``sync_session``, again when the manifest changed while it was read (the station's
-    writer records the next finger meanwhile; the writer replaces the manifest atomically, so a
-    later read sees a whole one)."""
-    from db.importer import ImportRefusedError
-    for attempt in range(tries):
-        try:
-            return sync_session(database, folder)
-        except ImportRefusedError as exc:
-            if "changed while it was read" not in str(exc) or attempt == tries - 1:
-                raise
-            time.sleep(0.2 * (attempt + 1))
 
 
 def _finger_rows(database, session_db_id: int, position: int) -> tuple[int, dict[str, int]]:

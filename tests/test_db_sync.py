@@ -11,6 +11,7 @@ from db.importer import ImportRefusedError
 from db.models import CaptureRecord, EnrollmentSession, PendingBlob
 from db.sync import sync_session
 from db.verify import verify
+from core.capture import sha256_file
 from station.protocol import Protocol
 
 from test_station_protocol import Bench
@@ -113,3 +114,38 @@ def test_a_session_that_does_not_extend_the_stored_one_is_refused(tmp_path, data
     with pytest.raises(ImportRefusedError, match="does not extend it"):
         sync_session(database, other)
     assert len(_rows(database)) == 1          # nothing of the other recording was stored
+
+
+@pytest.mark.parametrize("first_sync", [True, False])
+def test_a_capture_recorded_while_the_manifest_is_read_waits_for_the_next_sync(
+        tmp_path, database, monkeypatch, first_sync):
+    import core.session as session_module
+
+    folder = tmp_path / "s"
+    bench = Bench(folder, [2])
+    p = Protocol("P-1", [2])
+    bench.capture(p)
+    if not first_sync:
+        sync_session(database, folder)
+    bench.capture(p)
+    check_files = session_module._check_files
+    reads, written = [], []
+    storing_read = 2 if first_sync else 1    # a first sync is an import, which reads again
+
+    def writer_records_meanwhile(*args, **kwargs):
+        reads.append(1)
+        if len(reads) == storing_read:       # the station's writer replaces the manifest
+            written.append(bench.capture(p))  # just after the read whose bytes are stored
+        return check_files(*args, **kwargs)
+
+    monkeypatch.setattr(session_module, "_check_files", writer_records_meanwhile)
+    result = sync_session(database, folder)
+    assert written and result.status == ("imported" if first_sync else "extended")
+    assert len(_rows(database)) == 2          # the manifest as read; the third capture waits
+    with database.read_session() as s:
+        row = s.scalar(select(EnrollmentSession))
+        assert row.source_sha256 != sha256_file(folder / "session.json")
+    monkeypatch.setattr(session_module, "_check_files", check_files)
+    assert sync_session(database, folder).status == "extended"
+    assert len(_rows(database)) == 3
+    assert verify(database).ok
