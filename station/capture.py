@@ -255,10 +255,10 @@ def unfinished_sessions(root: str | Path, database=None) -> list[ResumableSessio
     if not root.is_dir():
         return out
     for folder in sorted(p for p in root.iterdir() if (p / MANIFEST_NAME).is_file()):
-        try:
-            session = read_session(folder, verify=True)
-        except FpstationError as exc:
-            log.warning("%s: not offered for resume: %s", folder, exc)
+        # sizes only first: most sessions are finished and not offered, so only the offered
+        # ones are hashed (below), not every session ever recorded at each start-up
+        session = _readable(folder, verify=False)
+        if session is None:
             continue
         m = session.manifest
         unprocessed: tuple[int, ...] = ()
@@ -268,13 +268,22 @@ def unfinished_sessions(root: str | Path, database=None) -> list[ResumableSessio
                 unprocessed = unprocessed_fingers(database, folder, session=session)
             except FpstationError as exc:
                 log.warning("%s: processing state unknown: %s", folder, exc)
-        if m.finished is not None and not unprocessed:
+        if m.finished is not None and not unprocessed or _readable(folder, verify=True) is None:
             continue
         protocol = Protocol.from_manifest(m)
         out.append(ResumableSession(folder, m.session_id, m.subject_pseudonym, m.operator,
                                     m.started, len(m.all_captures()), protocol.cursor,
                                     captured=m.finished is not None, unprocessed=unprocessed))
     return sorted(out, key=lambda r: r.started, reverse=True)
+
+
+def _readable(folder: Path, *, verify: bool):
+    """``read_session(folder)``, or None (logged) when the session is damaged."""
+    try:
+        return read_session(folder, verify=verify)
+    except FpstationError as exc:
+        log.warning("%s: not offered for resume: %s", folder, exc)
+        return None
 
 
 def new_session_id(station_id: str, now: datetime | None = None) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
@@ -188,3 +189,26 @@ def test_a_failing_quality_check_never_loses_the_capture(tmp_path):
         assert outcome.kind == "error" and "no phone is configured" in outcome.message
     finally:
         c.close()
+
+
+def test_only_the_sessions_offered_for_resume_are_hashed(tmp_path, monkeypatch):
+    import core.session as session_module
+    from station.protocol import Protocol
+    from test_station_protocol import Bench
+
+    finished, stopped = Bench(tmp_path / "finished", [2]), Bench(tmp_path / "stopped", [2])
+    for bench in (finished, stopped):
+        bench.capture(Protocol("P-1", [2]))
+    finished.writer.finish()
+    stopped.writer.close()
+    hashed = []
+    real = session_module.sha256_file
+    monkeypatch.setattr(session_module, "sha256_file",
+                        lambda path, *a, **k: hashed.append(Path(path)) or real(path, *a, **k))
+    (offer,) = unfinished_sessions(tmp_path)
+    assert offer.folder == tmp_path / "stopped" and offer.captures == 1
+    assert hashed and all(tmp_path / "stopped" in p.parents for p in hashed)
+    (capture,) = read_session(offer.folder, verify=False).manifest.all_captures()
+    path = offer.folder / capture.path
+    path.write_bytes(bytes(b ^ 0xFF for b in path.read_bytes()))   # same size, other hash
+    assert unfinished_sessions(tmp_path) == []     # a damaged session is still left out
