@@ -760,7 +760,8 @@ class _Exporter:
 
     def templates(self, pixels500, scale, modality, stored, fdir, name, row, impression,
                   position) -> dict:
-        from core.templates import TemplateFormat, template_from_minutiae, write_ansi, write_iso
+        from core.templates import (TemplateFormat, fit_view, template_from_minutiae, write_ansi,
+                                    write_iso)
         h, w = pixels500.shape
         try:
             found = self.minutiae_for(pixels500, scale, modality, stored,
@@ -772,10 +773,7 @@ class _Exporter:
         if found is None:
             return {}
         minutiae, origin, quality = found
-        minutiae = [m for m in minutiae if -1.0 < m.x < w and -1.0 < m.y < h]
-        if len(minutiae) > 255:  # a view holds at most 255: keep the best (stable order)
-            order = sorted(range(len(minutiae)), key=lambda i: (-minutiae[i].quality, i))[:255]
-            minutiae = [minutiae[i] for i in sorted(order)]
+        minutiae = fit_view(minutiae, w, h)
         out: dict[str, Any] = {"minutiae": len(minutiae), "minutiae_origin": origin,
                                "finger_quality": quality}
         for part, fmt, writer in (("iso", TemplateFormat.ISO_19794_2_2005, write_iso),

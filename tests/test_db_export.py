@@ -334,3 +334,20 @@ def test_the_export_extracts_nothing_itself(database, tmp_path):
     assert summary.templates == 0 and summary.extracted == 0 and summary.without_template == 8
     assert not list((tmp_path / "out").rglob("*.fmr"))
     assert len(list((tmp_path / "out").rglob("images/*.png"))) == 8
+
+
+def test_a_view_keeps_the_minutiae_on_the_image_and_of_more_than_255_the_best():
+    """core.templates.fit_view: the one rule of the export and the extract stage."""
+    from core.minutia import Minutia
+    from core.templates import fit_view, template_from_minutiae
+
+    on = [Minutia(float(i % 90), float(i // 90), 0.0, quality=i % 7) for i in range(300)]
+    off = [Minutia(-1.5, 3.0, 0.0, quality=99), Minutia(3.0, 100.0, 0.0, quality=99)]
+    edge = Minutia(-0.6, 99.4, 0.0, quality=99)     # less than a pixel outside: kept
+    kept = fit_view(off + [edge] + on, 90, 100)
+    assert len(kept) == 255 and kept[0] is edge and not any(m in kept for m in off)
+    dropped = [m for m in on if m not in kept]
+    assert max(m.quality for m in dropped) <= min(m.quality for m in kept)
+    assert kept[1:] == [m for m in on if m in kept]                  # in their order
+    assert fit_view(on[:10], 90, 100) == on[:10]
+    template_from_minutiae(kept, width=90, height=100)               # fits one view

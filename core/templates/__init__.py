@@ -25,7 +25,7 @@ __all__ = [
     "ANSI_ANGLE_UNIT_DEG", "ISO_ANGLE_UNIT_DEG", "EmptyTemplateError", "ExtendedDataBlock",
     "Template", "TemplateError",
     "TemplateFormat", "TemplateFormatError", "TemplateValueError", "TruncatedTemplateError",
-    "View", "ansi_angle_to_radians", "detect_format", "impression_type_name",
+    "View", "ansi_angle_to_radians", "detect_format", "fit_view", "impression_type_name",
     "iso_angle_to_radians", "ppcm_to_ppi", "ppi_to_ppcm", "radians_to_ansi_angle",
     "radians_to_iso_angle", "read_ansi", "read_iso", "read_template", "save_template",
     "template_from_minutiae", "write_ansi", "write_iso", "write_template",
@@ -139,6 +139,22 @@ def save_template(template: Template, path, format: TemplateFormat | None = None
     return data
 
 
+#: Minutiae one view holds at most (the count is one byte).
+MAX_VIEW_MINUTIAE = 255
+
+
+def fit_view(minutiae: Iterable[Minutia], width: int, height: int) -> list[Minutia]:
+    """The minutiae one view of a ``width`` x ``height`` image can hold, for
+    :func:`template_from_minutiae`: those on the image (less than one pixel outside counts, it
+    is placed on the border), and of more than 255 the 255 of highest quality, in their order
+    (ties keep the earlier)."""
+    kept = [m for m in minutiae if -1.0 < m.x < width and -1.0 < m.y < height]
+    if len(kept) <= MAX_VIEW_MINUTIAE:
+        return kept
+    best = sorted(range(len(kept)), key=lambda i: (-kept[i].quality, i))[:MAX_VIEW_MINUTIAE]
+    return [kept[i] for i in sorted(best)]
+
+
 def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: int,
                            ppi: float = 500.0, finger_position: int = 0, view_number: int = 0,
                            impression_type: int = 0, finger_quality: int = 0,
@@ -197,9 +213,10 @@ def template_from_minutiae(minutiae: Iterable[Minutia], *, width: int, height: i
         x = min(max(round_half_up(x), 0), width - 1)
         y = min(max(round_half_up(y), 0), height - 1)
         placed.append(Minutia(float(x), float(y), quantise(m.direction), m.type, m.quality))
-    if len(placed) > 255:
-        raise TemplateValueError(f"{len(placed)} minutiae: a view holds at most 255; keep the "
-                                 "255 of highest quality")
+    if len(placed) > MAX_VIEW_MINUTIAE:
+        raise TemplateValueError(f"{len(placed)} minutiae: a view holds at most "
+                                 f"{MAX_VIEW_MINUTIAE}; keep the {MAX_VIEW_MINUTIAE} of highest "
+                                 "quality (fit_view)")
     ppcm = ppi_to_ppcm(ppi)
     view = View(int(finger_position), int(view_number), int(impression_type), int(finger_quality),
                 placed)

@@ -64,14 +64,11 @@ def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemp
     """The image's ISO record, and the minutiae as that record gives them back (whole pixels,
     2-degree directions): scores are computed from what is stored, so the exported templates
     give the same scores to any tool that reads them."""
-    from core.templates import read_template, template_from_minutiae, write_iso
+    from core.templates import fit_view, read_template, template_from_minutiae, write_iso
 
     result = extractor.extract(image)
     h, w = image.shape
-    minutiae = [m for m in result.minutiae if -1.0 < m.x < w and -1.0 < m.y < h]
-    if len(minutiae) > 255:   # an ISO view holds at most 255: keep the best, in stable order
-        keep = sorted(range(len(minutiae)), key=lambda i: (-minutiae[i].quality, i))[:255]
-        minutiae = [minutiae[i] for i in sorted(keep)]
+    minutiae = fit_view(result.minutiae, w, h)
     # impression 0 (live-scan plain) for every image, as the export writes it: ISO/IEC
     # 19794-2:2005 has no code for contactless or 3D-rendered images
     record = template_from_minutiae(minutiae, width=w, height=h, ppi=image.ppi,
