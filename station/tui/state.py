@@ -188,18 +188,19 @@ class StationState:
         self.database, self.problem = url, problem
         return self._touch("session")
 
-    def close_session(self) -> frozenset[str]:
-        self.session = None
-        self.protocol = None
+    def _new_session(self, session: SessionView | None,
+                     protocol: ProtocolSnapshot | None) -> frozenset[str]:
+        """Show ``session`` (None: none open) and forget everything of the one before."""
+        self.session, self.protocol = session, protocol
         self.capture = CaptureView()
-        self.quality.clear()
-        self.previews.clear()
-        self.processing.clear()
-        self.jobs.clear()
-        self.rejections.clear()
-        self.reports.clear()
+        for part in (self.quality, self.previews, self.processing, self.jobs, self.reports):
+            part.clear()
         self.export_text = ""
         return self._touch("session", "protocol", "capture", "processing", "results", "export")
+
+    def close_session(self) -> frozenset[str]:
+        self.rejections.clear()
+        return self._new_session(None, None)
 
     # -- notifications ------------------------------------------------------------------------
 
@@ -231,16 +232,8 @@ class StationState:
         return self._touch("devices")
 
     def _session_started(self, n: notes.SessionStarted) -> frozenset[str]:
-        self.session = SessionView(Path(n.folder), n.session_id, n.snapshot.subject, n.resumed)
-        self.protocol = n.snapshot
-        self.capture = CaptureView()
-        self.quality.clear()
-        self.previews.clear()
-        self.processing.clear()
-        self.jobs.clear()
-        self.reports.clear()
-        self.export_text = ""
-        return self._touch("session", "protocol", "capture", "processing", "results", "export")
+        return self._new_session(
+            SessionView(Path(n.folder), n.session_id, n.snapshot.subject, n.resumed), n.snapshot)
 
     def _capture_started(self, n: notes.CaptureStarted) -> frozenset[str]:
         self.capture = CaptureView("capturing", n.request, started=True)
