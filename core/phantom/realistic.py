@@ -338,13 +338,17 @@ class SectionChart:
         t = np.clip((s - self.rows[i]) / (self.rows[i + 1] - self.rows[i]), 0.0, 1.0)
         return i, t
 
-    def u_of(self, s, theta) -> np.ndarray:
-        """u (mm) at shape parameters (s mm, theta radians in [-pi, pi]), bilinear in the table."""
+    def _cell(self, s, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Table cell of shape parameters: row i and its fraction t, column j and its fraction f."""
         s, theta = np.broadcast_arrays(np.asarray(s, np.float64), np.asarray(theta, np.float64))
         i, t = self._row(s)
         x = (np.clip(theta, -np.pi, np.pi) + np.pi) / self.d_theta
         j = np.clip(np.floor(x).astype(np.int64), 0, _N_THETA - 2)
-        f = x - j
+        return i, t, j, x - j
+
+    def u_of(self, s, theta) -> np.ndarray:
+        """u (mm) at shape parameters (s mm, theta radians in [-pi, pi]), bilinear in the table."""
+        i, t, j, f = self._cell(s, theta)
         tab = self.u_table
         lo = (1.0 - t) * tab[i, j] + t * tab[i + 1, j]
         hi = (1.0 - t) * tab[i, j + 1] + t * tab[i + 1, j + 1]
@@ -352,11 +356,7 @@ class SectionChart:
 
     def u_slope_s(self, s, theta) -> np.ndarray:
         """du/ds at fixed theta of the tabulated chart (constant between rows), dimensionless."""
-        s, theta = np.broadcast_arrays(np.asarray(s, np.float64), np.asarray(theta, np.float64))
-        i, _ = self._row(s)
-        x = (np.clip(theta, -np.pi, np.pi) + np.pi) / self.d_theta
-        j = np.clip(np.floor(x).astype(np.int64), 0, _N_THETA - 2)
-        f = x - j
+        i, _, j, f = self._cell(s, theta)
         tab = self.u_table
         dr = self.rows[i + 1] - self.rows[i]
         lo = (tab[i + 1, j] - tab[i, j]) / dr
