@@ -12,7 +12,7 @@ import numpy as np
 from core.errors import InputError
 from core.finger import FingerKind
 from core.phantom.shape import FingerShape, sample_shape
-from core.phantom.surface import RIDGED_HALF_ANGLE_RAD, FingerSurface, _BASE_MARGIN_MM
+from core.phantom.surface import RIDGED_HALF_ANGLE_RAD, FingerSurface, SurfaceFrame, _BASE_MARGIN_MM
 
 __all__ = ["RealisticShape", "REALISM_RANGES", "sample_realistic_shape", "section_principal_angle",
            "SectionChart",
@@ -38,6 +38,10 @@ REALISM_RANGES: dict[str, tuple[float, float]] = {
     "apex_shift": (0.08, 0.2),
 }
 
+#: The realism fields of :class:`RealisticShape` (checked, and written by ``to_dict``).
+_REALISM_FIELDS = ("pad_flatten", "pad_flatten_slope", "nail_bulge", "flank_asymmetry", "chord_tilt",
+                   "nail_plate_mm", "nail_half_angle", "ratio_slope", "bend_z", "bend_x",
+                   "cap_exponent", "apex_shift")
 _NAIL_EDGE_RAD = np.radians(12.0)      # width of the nail fold (the plate's smooth edge)
 _N_ROWS_BODY = 300
 _N_ROWS_CAP = 300
@@ -109,9 +113,7 @@ class RealisticShape(FingerShape):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("pad_flatten", "pad_flatten_slope", "nail_bulge", "flank_asymmetry", "chord_tilt",
-                     "nail_plate_mm", "nail_half_angle", "ratio_slope", "bend_z", "bend_x",
-                     "cap_exponent", "apex_shift"):
+        for name in _REALISM_FIELDS:
             value = float(getattr(self, name))
             if not np.isfinite(value):
                 raise InputError(f"RealisticShape.{name} must be finite, got {value!r}")
@@ -242,9 +244,7 @@ class RealisticShape(FingerShape):
         """JSON-ready parameters (the base shape's and the realism's, angles in radians)."""
         out = super().to_dict()
         out["model"] = "realistic"
-        for name in ("pad_flatten", "pad_flatten_slope", "nail_bulge", "flank_asymmetry", "chord_tilt",
-                     "nail_plate_mm", "nail_half_angle", "ratio_slope", "bend_z", "bend_x",
-                     "cap_exponent", "apex_shift"):
+        for name in _REALISM_FIELDS:
             out[name] = getattr(self, name)
         return out
 
@@ -469,8 +469,6 @@ class RealisticFingerSurface(FingerSurface):
         ``t_u = dP/du`` (unit); ``t_w = dP/dw`` at fixed u: ``(P_s - t_u du/ds) ds/dw`` with
         ``du/ds`` of the tabulated chart and ``ds/dw = -1 / |dP/ds|`` on the pad centre line.
         """
-        from core.phantom.surface import SurfaceFrame
-
         u, w = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(w, dtype=np.float64))
         shp = u.shape
         u, w = u.ravel(), w.ravel()
