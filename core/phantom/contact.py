@@ -344,21 +344,22 @@ class _ContactModel:
         cell = ir[inb] * self.gw + ic[inb]
         ncell = self.gh * self.gw
         cnt = np.bincount(cell, minlength=ncell).reshape(self.gh, self.gw).astype(np.float64)
-        nz_ = nrm[inb, 2]
-        stretch_x = np.sqrt(1.0 + (nrm[inb, 0] / nz_) ** 2)
-        stretch_y = np.sqrt(1.0 + (nrm[inb, 1] / nz_) ** 2)
-        ax = np.bincount(cell, stretch_x - 1.0, ncell).reshape(self.gh, self.gw)
-        ay = np.bincount(cell, stretch_y - 1.0, ncell).reshape(self.gh, self.gw)
-        cb = cv2.GaussianBlur(cnt, (0, 0), 0.7)
-        wgt = np.maximum(cb, 1e-9)
-        sx = 1.0 + np.minimum(np.where(cb > 1e-3, cv2.GaussianBlur(ax, (0, 0), 0.7) / wgt, 0.0), 2.0)
-        sy = 1.0 + np.minimum(np.where(cb > 1e-3, cv2.GaussianBlur(ay, (0, 0), 0.7) / wgt, 0.0), 2.0)
-        fx = np.concatenate([np.zeros((self.gh, 1)), np.cumsum(0.5 * (sx[:, 1:] + sx[:, :-1]), axis=1)], axis=1)
-        fy = np.concatenate([np.zeros((1, self.gw)), np.cumsum(0.5 * (sy[1:] + sy[:-1]), axis=0)], axis=0)
         if model == "elastic":
             xmap, ymap, gap_map, q_map = self._elastic_maps(pts[inb], nrm[inb], cell, cnt,
                                                             depth_mm, elastic)
         else:
+            nz_ = nrm[inb, 2]
+            stretch_x = np.sqrt(1.0 + (nrm[inb, 0] / nz_) ** 2)
+            stretch_y = np.sqrt(1.0 + (nrm[inb, 1] / nz_) ** 2)
+            ax = np.bincount(cell, stretch_x - 1.0, ncell).reshape(self.gh, self.gw)
+            ay = np.bincount(cell, stretch_y - 1.0, ncell).reshape(self.gh, self.gw)
+            cb = cv2.GaussianBlur(cnt, (0, 0), 0.7)
+            wgt = np.maximum(cb, 1e-9)
+            sx = 1.0 + np.minimum(np.where(cb > 1e-3, cv2.GaussianBlur(ax, (0, 0), 0.7) / wgt, 0.0), 2.0)
+            sy = 1.0 + np.minimum(np.where(cb > 1e-3, cv2.GaussianBlur(ay, (0, 0), 0.7) / wgt, 0.0), 2.0)
+            fx = np.concatenate([np.zeros((self.gh, 1)), np.cumsum(0.5 * (sx[:, 1:] + sx[:, :-1]), axis=1)],
+                                axis=1)
+            fy = np.concatenate([np.zeros((1, self.gw)), np.cumsum(0.5 * (sy[1:] + sy[:-1]), axis=0)], axis=0)
             cf, rf = self.to_grid(np.array(place_xy[0]), np.array(place_xy[1]))
             cf, rf = float(np.clip(cf, 0, self.gw - 2)), float(np.clip(rf, 0, self.gh - 2))
             j0, a0 = int(cf), cf - int(cf)
