@@ -13,7 +13,7 @@ from core.errors import InputError
 from core.finger import FingerKind
 from core.phantom.contact import depth_from_pressure, sampled_indices, simulate_contact
 from core.phantom.photo import CV_FROM_SENSOR, project
-from core.phantom.scan import simulate_scan
+from core.phantom.scan import ScanConditions, simulate_scan
 from core.phantom.simulate import FULL, SMALL, PhantomFinger, SimulationProfile, simulate_finger
 
 
@@ -106,6 +106,8 @@ def test_bad_arguments_raise_typed_errors():
         simulate_finger(1, "toe", SMALL)
     with pytest.raises(InputError):
         simulate_finger(1, "index", SMALL, pressure=0.0)
+    with pytest.raises(InputError, match="unknown scans .'left'."):      # a typo, not normal scans
+        simulate_finger(1, "index", SMALL, scan_conditions={"left": ScanConditions(roll_deg=(54.0, 60.0))})
 
 
 # ---- scans -------------------------------------------------------------------------------------

@@ -226,7 +226,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     Raises
     ------
     InputError
-        On a negative or non-integer seed, an unknown kind, or bad pressure/density.
+        On a negative or non-integer seed, an unknown kind, bad pressure/density, or a
+        ``scan_conditions`` name that is not a scan.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError(f"seed must be a non-negative integer, got {seed!r}")
@@ -236,6 +237,10 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
         raise InputError(f"unknown finger kind {kind!r}; use one of {[k.value for k in FingerKind]}") from exc
     if not (np.isfinite(pressure) and pressure > 0):
         raise InputError(f"pressure must be a positive number, got {pressure!r}")
+    scan_conditions = dict(scan_conditions or {})
+    unknown = sorted(set(scan_conditions) - set(SCAN_SIDES))
+    if unknown:
+        raise InputError(f"scan_conditions names unknown scans {unknown}; the scans are {sorted(SCAN_SIDES)}")
     timings: dict[str, float] = {}
     cpu: dict[str, float] = {}
     clock = _Clock(timings, cpu)
@@ -248,9 +253,8 @@ def simulate_finger(seed: int, kind: FingerKind | str = "index", profile: Simula
     scans = []
     for name in SCAN_SIDES:
         clock.start(name)
-        conditions = (scan_conditions or {}).get(name, DEFAULT_SCAN_CONDITIONS)
         scans.append(simulate_scan(surface, rngs[name], name=name, spacing_mm=profile.scan_spacing_mm,
-                                   conditions=conditions))
+                                   conditions=scan_conditions.get(name, DEFAULT_SCAN_CONDITIONS)))
     photos = []
     for name in PHOTO_VIEWS:
         clock.start(name)
