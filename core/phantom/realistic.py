@@ -369,15 +369,20 @@ class SectionChart:
         shp = s.shape
         s, u = s.ravel(), u.ravel()
         i, t = self._row(s)
-        tab = self.u_table
-        col = lambda j: (1.0 - t) * tab[i, j] + t * tab[i + 1, j]  # noqa: E731
+        # the interpolated row at column j, gathered from the flat table (one index per row
+        # instead of a 2-D fancy index, and 1 - t once: the bisection's cost, same values)
+        flat = self.u_table.ravel()
+        r0 = i * _N_THETA
+        r1 = r0 + _N_THETA
+        omt = 1.0 - t
+        col = lambda j: omt * flat[r0 + j] + t * flat[r1 + j]  # noqa: E731
         lo = np.zeros(len(s), np.int64)
         hi = np.full(len(s), _N_THETA - 1, np.int64)
         for _ in range(int(np.ceil(np.log2(_N_THETA))) + 1):       # bisection on the columns
             mid = (lo + hi) // 2
             below = col(mid) <= u
-            lo = np.where(below, mid, lo)
-            hi = np.where(below, hi, mid)
+            np.copyto(lo, mid, where=below)
+            np.copyto(hi, mid, where=~below)
         j = np.clip(lo, 0, _N_THETA - 2)
         u0, u1 = col(j), col(j + 1)
         f = np.clip((u - u0) / np.where(u1 > u0, u1 - u0, 1.0), 0.0, 1.0)
