@@ -223,8 +223,11 @@ class RealisticShape(FingerShape):
         apex, where ``dP/dtheta`` vanishes); P_s (..., 3) ``dP/ds`` at fixed theta; a (...) the
         half-width a(s), mm.
         """
-        s, theta = np.broadcast_arrays(np.clip(np.asarray(s, np.float64), self.y_base, self.y_tip),
-                                       np.asarray(theta, np.float64))
+        s = np.clip(np.asarray(s, np.float64), self.y_base, self.y_tip)
+        theta = np.asarray(theta, np.float64)
+        shape = np.broadcast_shapes(s.shape, theta.shape)
+        # factors of s alone or theta alone keep their own shape (a chart's rows x angles grid
+        # computes each once); every element's arithmetic is that of the broadcast arrays
         a, da = self.half_width_and_slope(s)
         k, dk = self.ratio_and_slope(s)
         cx, cz, dcx, dcz = self.centre_and_slope(s)
@@ -235,10 +238,12 @@ class RealisticShape(FingerShape):
         r_s = da * m + a * m_s + h_s
         inv_a = 1.0 / np.maximum(a, 1e-12)
         rn, rn_t = m + h * inv_a, m_t + h_t * inv_a        # R / a and dR/dtheta / a
-        p = np.stack([cx + r * st, s, cz + r * k * ct], axis=-1)
-        d = np.stack([rn_t * st + rn * ct, np.zeros_like(s), k * (rn_t * ct - rn * st)], axis=-1)
-        p_s = np.stack([dcx + r_s * st, np.ones_like(s), dcz + (dk * r + k * r_s) * ct], axis=-1)
-        return p, d, p_s, a
+        p = np.stack(np.broadcast_arrays(cx + r * st, s, cz + r * k * ct), axis=-1)
+        d = np.stack(np.broadcast_arrays(rn_t * st + rn * ct, np.zeros(shape), k * (rn_t * ct - rn * st)),
+                     axis=-1)
+        p_s = np.stack(np.broadcast_arrays(dcx + r_s * st, np.ones(shape), dcz + (dk * r + k * r_s) * ct),
+                       axis=-1)
+        return p, d, p_s, np.broadcast_to(a, shape).copy()
 
     def to_dict(self) -> dict:
         """JSON-ready parameters (the base shape's and the realism's, angles in radians)."""
