@@ -105,9 +105,8 @@ def test_membrane_tension_shrinks_the_contact_region():
 
 
 def test_flat_skin_without_swelling_stays_put():
-    h = np.zeros((31, 31))
-    sol = press(h - 1e-6 * np.arange(31)[None, :] ** 0, np.zeros_like(h), np.zeros_like(h), 0.2,
-                1.0, ElasticParams(swelling=0.0))
+    h = np.full((31, 31), -1e-6)                      # a flat skin just off the platen
+    sol = press(h, np.zeros_like(h), np.zeros_like(h), 0.2, 1.0, ElasticParams(swelling=0.0))
     assert sol.contact.all()
     assert np.abs(sol.ux).max() < 1e-6 and np.abs(sol.uy).max() < 1e-6
 
