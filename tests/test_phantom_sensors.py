@@ -217,6 +217,22 @@ def test_photo_P_projects_true_minutiae_to_their_stored_pixels(finger):
         assert np.median(err) < mm_per_px and np.all(np.isnan(photo.uw[~photo.mask]))
 
 
+def test_photo_lens_distortion_is_opencvs_and_the_image_map_inverts_it():
+    """distort_pixels (the truth's minutia pixels) against cv2.projectPoints, and the image's
+    remap grid (_undistort_grid) against distort_pixels: the photo and its truth share one lens."""
+    from core.phantom.photo import _undistort_grid, camera_matrix, distort_pixels
+    w, h = 480, 640
+    K = camera_matrix(w, h, 0.8 * max(w, h))
+    d = np.array([-0.12, 0.03, 0.0, 0.0, 0.0])
+    pts = np.random.default_rng(0).uniform([-0.3, -0.4, 1.0], [0.3, 0.4, 1.0], (200, 3))
+    ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, d)
+    assert np.allclose(distort_pixels(pts[:, :2] * np.diag(K)[:2] + K[:2, 2], K, d), ref[:, 0], atol=1e-9)
+    mx, my = _undistort_grid(K, d, (w, h))
+    back = distort_pixels(np.stack([mx.ravel(), my.ravel()], axis=1).astype(np.float64), K, d)
+    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+    assert np.abs(back - np.stack([cols.ravel(), rows.ravel()], axis=1)).max() < 0.01   # pixels
+
+
 def test_photo_views_intrinsics_and_jpeg(finger):
     w, h = SMALL.photo_size
     rolls = []
