@@ -233,6 +233,15 @@ def test_photo_lens_distortion_is_opencvs_and_the_image_map_inverts_it():
     assert np.abs(back - np.stack([cols.ravel(), rows.ravel()], axis=1)).max() < 0.01   # pixels
 
 
+@pytest.mark.parametrize("bad", [dict(defocus_px=(2.0, 1.0)), dict(creases=(-1, 2)), dict(jpeg_quality=0),
+                                 dict(probability=1.5), dict(focal_factor=(0.0, 0.5)),
+                                 dict(radial_k1=(0.1, -0.1))])
+def test_photo_conditions_are_checked(bad):
+    from core.phantom.photo import PhotoConditions
+    with pytest.raises(InputError, match="PhotoConditions." + next(iter(bad))):
+        PhotoConditions(**bad)
+
+
 def test_photo_views_intrinsics_and_jpeg(finger):
     w, h = SMALL.photo_size
     rolls = []

@@ -110,6 +110,25 @@ class PhotoConditions:
     radial_k2: tuple[float, float] = (0.0, 0.0)
     probability: float = 1.0
 
+    def __post_init__(self) -> None:
+        def rng_ok(name, low=0.0):
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi) and low <= lo <= hi):
+                bound = "low <= high" if low == -np.inf else f"{low:g} <= low <= high"
+                raise InputError(f"PhotoConditions.{name} must be a finite (low, high) range with "
+                                 f"{bound}, got {getattr(self, name)!r}")
+
+        for name in ("ridge_contrast", "defocus_px", "motion_blur_px", "highlights", "creases"):
+            rng_ok(name)
+        for name in ("radial_k1", "radial_k2"):
+            rng_ok(name, -np.inf)
+        if self.focal_factor is not None:
+            rng_ok("focal_factor", 1e-3)
+        if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 100:
+            raise InputError(f"PhotoConditions.jpeg_quality must be 1-100 or None, got {self.jpeg_quality!r}")
+        if not 0.0 <= self.probability <= 1.0:
+            raise InputError(f"PhotoConditions.probability must be in [0, 1], got {self.probability!r}")
+
     def to_dict(self) -> dict:
         """JSON-ready form."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
