@@ -488,7 +488,7 @@ class RealisticFingerSurface(FingerSurface):
         t_u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         nrm = np.cross(d, p_s)
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        line_s = self.shape.geometry(s, np.zeros_like(s))[2]
+        line_s = self.shape.geometry(s, 0.0)[2]           # the pad centre line, theta = 0
         dsdw = -1.0 / np.linalg.norm(line_s, axis=1)
         t_w = (p_s - t_u * self.chart.u_slope_s(s, theta)[:, None]) * dsdw[:, None]
         if shp != (len(u),):
