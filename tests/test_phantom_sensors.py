@@ -13,7 +13,7 @@ from core.errors import InputError
 from core.finger import FingerKind
 from core.phantom.contact import depth_from_pressure, sampled_indices, simulate_contact
 from core.phantom.photo import CV_FROM_SENSOR, project
-from core.phantom.scan import simulate_scan
+from core.phantom.scan import ScanConditions, simulate_scan
 from core.phantom.simulate import FULL, SMALL, PhantomFinger, SimulationProfile, simulate_finger
 
 
@@ -106,6 +106,8 @@ def test_bad_arguments_raise_typed_errors():
         simulate_finger(1, "toe", SMALL)
     with pytest.raises(InputError):
         simulate_finger(1, "index", SMALL, pressure=0.0)
+    with pytest.raises(InputError, match="unknown scans .'left'."):      # a typo, not normal scans
+        simulate_finger(1, "index", SMALL, scan_conditions={"left": ScanConditions(roll_deg=(54.0, 60.0))})
 
 
 # ---- scans -------------------------------------------------------------------------------------
@@ -213,6 +215,31 @@ def test_photo_P_projects_true_minutiae_to_their_stored_pixels(finger):
         mm_per_px = -pose.translation[2] / K[0, 0]
         err = np.hypot(uw[:, 0] - m.u[vis], uw[:, 1] - m.w[vis])
         assert np.median(err) < mm_per_px and np.all(np.isnan(photo.uw[~photo.mask]))
+
+
+def test_photo_lens_distortion_is_opencvs_and_the_image_map_inverts_it():
+    """distort_pixels (the truth's minutia pixels) against cv2.projectPoints, and the image's
+    remap grid (_undistort_grid) against distort_pixels: the photo and its truth share one lens."""
+    from core.phantom.photo import _undistort_grid, camera_matrix, distort_pixels
+    w, h = 480, 640
+    K = camera_matrix(w, h, 0.8 * max(w, h))
+    d = np.array([-0.12, 0.03, 0.0, 0.0, 0.0])
+    pts = np.random.default_rng(0).uniform([-0.3, -0.4, 1.0], [0.3, 0.4, 1.0], (200, 3))
+    ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, d)
+    assert np.allclose(distort_pixels(pts[:, :2] * np.diag(K)[:2] + K[:2, 2], K, d), ref[:, 0], atol=1e-9)
+    mx, my = _undistort_grid(K, d, (w, h))
+    back = distort_pixels(np.stack([mx.ravel(), my.ravel()], axis=1).astype(np.float64), K, d)
+    cols, rows = np.meshgrid(np.arange(w), np.arange(h))
+    assert np.abs(back - np.stack([cols.ravel(), rows.ravel()], axis=1)).max() < 0.01   # pixels
+
+
+@pytest.mark.parametrize("bad", [dict(defocus_px=(2.0, 1.0)), dict(creases=(-1, 2)), dict(jpeg_quality=0),
+                                 dict(probability=1.5), dict(focal_factor=(0.0, 0.5)),
+                                 dict(radial_k1=(0.1, -0.1))])
+def test_photo_conditions_are_checked(bad):
+    from core.phantom.photo import PhotoConditions
+    with pytest.raises(InputError, match="PhotoConditions." + next(iter(bad))):
+        PhotoConditions(**bad)
 
 
 def test_photo_views_intrinsics_and_jpeg(finger):

@@ -12,7 +12,7 @@ import numpy as np
 from core.errors import InputError
 from core.finger import FingerKind
 from core.phantom.shape import FingerShape, sample_shape
-from core.phantom.surface import RIDGED_HALF_ANGLE_RAD, FingerSurface, _BASE_MARGIN_MM
+from core.phantom.surface import RIDGED_HALF_ANGLE_RAD, FingerSurface, SurfaceFrame, _BASE_MARGIN_MM
 
 __all__ = ["RealisticShape", "REALISM_RANGES", "sample_realistic_shape", "section_principal_angle",
            "SectionChart",
@@ -38,6 +38,10 @@ REALISM_RANGES: dict[str, tuple[float, float]] = {
     "apex_shift": (0.08, 0.2),
 }
 
+#: The realism fields of :class:`RealisticShape` (checked, and written by ``to_dict``).
+_REALISM_FIELDS = ("pad_flatten", "pad_flatten_slope", "nail_bulge", "flank_asymmetry", "chord_tilt",
+                   "nail_plate_mm", "nail_half_angle", "ratio_slope", "bend_z", "bend_x",
+                   "cap_exponent", "apex_shift")
 _NAIL_EDGE_RAD = np.radians(12.0)      # width of the nail fold (the plate's smooth edge)
 _N_ROWS_BODY = 300
 _N_ROWS_CAP = 300
@@ -109,9 +113,7 @@ class RealisticShape(FingerShape):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("pad_flatten", "pad_flatten_slope", "nail_bulge", "flank_asymmetry", "chord_tilt",
-                     "nail_plate_mm", "nail_half_angle", "ratio_slope", "bend_z", "bend_x",
-                     "cap_exponent", "apex_shift"):
+        for name in _REALISM_FIELDS:
             value = float(getattr(self, name))
             if not np.isfinite(value):
                 raise InputError(f"RealisticShape.{name} must be finite, got {value!r}")
@@ -221,8 +223,11 @@ class RealisticShape(FingerShape):
         apex, where ``dP/dtheta`` vanishes); P_s (..., 3) ``dP/ds`` at fixed theta; a (...) the
         half-width a(s), mm.
         """
-        s, theta = np.broadcast_arrays(np.clip(np.asarray(s, np.float64), self.y_base, self.y_tip),
-                                       np.asarray(theta, np.float64))
+        s = np.clip(np.asarray(s, np.float64), self.y_base, self.y_tip)
+        theta = np.asarray(theta, np.float64)
+        shape = np.broadcast_shapes(s.shape, theta.shape)
+        # factors of s alone or theta alone keep their own shape (a chart's rows x angles grid
+        # computes each once); every element's arithmetic is that of the broadcast arrays
         a, da = self.half_width_and_slope(s)
         k, dk = self.ratio_and_slope(s)
         cx, cz, dcx, dcz = self.centre_and_slope(s)
@@ -233,18 +238,18 @@ class RealisticShape(FingerShape):
         r_s = da * m + a * m_s + h_s
         inv_a = 1.0 / np.maximum(a, 1e-12)
         rn, rn_t = m + h * inv_a, m_t + h_t * inv_a        # R / a and dR/dtheta / a
-        p = np.stack([cx + r * st, s, cz + r * k * ct], axis=-1)
-        d = np.stack([rn_t * st + rn * ct, np.zeros_like(s), k * (rn_t * ct - rn * st)], axis=-1)
-        p_s = np.stack([dcx + r_s * st, np.ones_like(s), dcz + (dk * r + k * r_s) * ct], axis=-1)
-        return p, d, p_s, a
+        p = np.stack(np.broadcast_arrays(cx + r * st, s, cz + r * k * ct), axis=-1)
+        d = np.stack(np.broadcast_arrays(rn_t * st + rn * ct, np.zeros(shape), k * (rn_t * ct - rn * st)),
+                     axis=-1)
+        p_s = np.stack(np.broadcast_arrays(dcx + r_s * st, np.ones(shape), dcz + (dk * r + k * r_s) * ct),
+                       axis=-1)
+        return p, d, p_s, np.broadcast_to(a, shape).copy()
 
     def to_dict(self) -> dict:
         """JSON-ready parameters (the base shape's and the realism's, angles in radians)."""
         out = super().to_dict()
         out["model"] = "realistic"
-        for name in ("pad_flatten", "pad_flatten_slope", "nail_bulge", "flank_asymmetry", "chord_tilt",
-                     "nail_plate_mm", "nail_half_angle", "ratio_slope", "bend_z", "bend_x",
-                     "cap_exponent", "apex_shift"):
+        for name in _REALISM_FIELDS:
             out[name] = getattr(self, name)
         return out
 
@@ -338,13 +343,17 @@ class SectionChart:
         t = np.clip((s - self.rows[i]) / (self.rows[i + 1] - self.rows[i]), 0.0, 1.0)
         return i, t
 
-    def u_of(self, s, theta) -> np.ndarray:
-        """u (mm) at shape parameters (s mm, theta radians in [-pi, pi]), bilinear in the table."""
+    def _cell(self, s, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Table cell of shape parameters: row i and its fraction t, column j and its fraction f."""
         s, theta = np.broadcast_arrays(np.asarray(s, np.float64), np.asarray(theta, np.float64))
         i, t = self._row(s)
         x = (np.clip(theta, -np.pi, np.pi) + np.pi) / self.d_theta
         j = np.clip(np.floor(x).astype(np.int64), 0, _N_THETA - 2)
-        f = x - j
+        return i, t, j, x - j
+
+    def u_of(self, s, theta) -> np.ndarray:
+        """u (mm) at shape parameters (s mm, theta radians in [-pi, pi]), bilinear in the table."""
+        i, t, j, f = self._cell(s, theta)
         tab = self.u_table
         lo = (1.0 - t) * tab[i, j] + t * tab[i + 1, j]
         hi = (1.0 - t) * tab[i, j + 1] + t * tab[i + 1, j + 1]
@@ -352,11 +361,7 @@ class SectionChart:
 
     def u_slope_s(self, s, theta) -> np.ndarray:
         """du/ds at fixed theta of the tabulated chart (constant between rows), dimensionless."""
-        s, theta = np.broadcast_arrays(np.asarray(s, np.float64), np.asarray(theta, np.float64))
-        i, _ = self._row(s)
-        x = (np.clip(theta, -np.pi, np.pi) + np.pi) / self.d_theta
-        j = np.clip(np.floor(x).astype(np.int64), 0, _N_THETA - 2)
-        f = x - j
+        i, _, j, f = self._cell(s, theta)
         tab = self.u_table
         dr = self.rows[i + 1] - self.rows[i]
         lo = (tab[i + 1, j] - tab[i, j]) / dr
@@ -369,15 +374,20 @@ class SectionChart:
         shp = s.shape
         s, u = s.ravel(), u.ravel()
         i, t = self._row(s)
-        tab = self.u_table
-        col = lambda j: (1.0 - t) * tab[i, j] + t * tab[i + 1, j]  # noqa: E731
+        # the interpolated row at column j, gathered from the flat table (one index per row
+        # instead of a 2-D fancy index, and 1 - t once: the bisection's cost, same values)
+        flat = self.u_table.ravel()
+        r0 = i * _N_THETA
+        r1 = r0 + _N_THETA
+        omt = 1.0 - t
+        col = lambda j: omt * flat[r0 + j] + t * flat[r1 + j]  # noqa: E731
         lo = np.zeros(len(s), np.int64)
         hi = np.full(len(s), _N_THETA - 1, np.int64)
         for _ in range(int(np.ceil(np.log2(_N_THETA))) + 1):       # bisection on the columns
             mid = (lo + hi) // 2
             below = col(mid) <= u
-            lo = np.where(below, mid, lo)
-            hi = np.where(below, hi, mid)
+            np.copyto(lo, mid, where=below)
+            np.copyto(hi, mid, where=~below)
         j = np.clip(lo, 0, _N_THETA - 2)
         u0, u1 = col(j), col(j + 1)
         f = np.clip((u - u0) / np.where(u1 > u0, u1 - u0, 1.0), 0.0, 1.0)
@@ -469,8 +479,6 @@ class RealisticFingerSurface(FingerSurface):
         ``t_u = dP/du`` (unit); ``t_w = dP/dw`` at fixed u: ``(P_s - t_u du/ds) ds/dw`` with
         ``du/ds`` of the tabulated chart and ``ds/dw = -1 / |dP/ds|`` on the pad centre line.
         """
-        from core.phantom.surface import SurfaceFrame
-
         u, w = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(w, dtype=np.float64))
         shp = u.shape
         u, w = u.ravel(), w.ravel()
@@ -480,7 +488,7 @@ class RealisticFingerSurface(FingerSurface):
         t_u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
         nrm = np.cross(d, p_s)
         nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        line_s = self.shape.geometry(s, np.zeros_like(s))[2]
+        line_s = self.shape.geometry(s, 0.0)[2]           # the pad centre line, theta = 0
         dsdw = -1.0 / np.linalg.norm(line_s, axis=1)
         t_w = (p_s - t_u * self.chart.u_slope_s(s, theta)[:, None]) * dsdw[:, None]
         if shp != (len(u),):
