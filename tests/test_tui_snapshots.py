@@ -287,6 +287,10 @@ def resumed(screen_key: str | None):
                        and app.screen.query("#resume"), 120,
                        "the offer to resume")
         if screen_key is None:
+            # the offer stands over the start screen: its device table and events settle first
+            # (on CI the picture was once taken before they had)
+            await open_station(pilot, app)
+            await pilot.pause(0.3)
             return
         app.screen.query_one("#resume").press()
         await wait_for(pilot, lambda: 2 in app.state.processing
