@@ -35,13 +35,13 @@ from core.session import SessionManifest, finger_folder_name
 from db.engine import Database
 from db.blobstore import BlobNotFoundError
 from db.errors import DatabaseError
+from db.parts import PARTS
 from db.models import (RESULT_DETAILS, RESULT_FIGURES, Artifact, Blob, CaptureRecord, EnrollmentSession, Finger,
                        PipelineRun, Result, SessionFile, Subject)
 
 FORMAT_NAME = "fpstation-export"
 FORMAT_VERSION = 1
 MARKER = "export.json"
-PARTS = ("raw", "png", "iso", "ansi", "ply")
 EXPORT_PPI = 500.0
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 ANON_OPERATOR = "anonymized"

@@ -282,7 +282,8 @@ def test_version_and_usage_errors():
 def test_help_is_plain_text_and_offers_only_options_that_work():
     import argparse
     from station.cli import build_parser
-    texts, stack = [], [build_parser()]
+    from station.commands.eval import stage_parser
+    texts, stack = [], [build_parser(), stage_parser()]   # eval builds its stages when it runs
     while stack:  # every command and sub-command
         p = stack.pop()
         texts.append(p.format_help())
@@ -390,3 +391,19 @@ def test_eval_unwrap_runs_from_the_packages_alone(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     figures = json.loads(result.stdout)
     assert figures["scans"] == 2 and figures["depth_corr_reference"] > 0.9
+
+
+def test_the_command_line_loads_no_heavy_library_to_list_its_commands():
+    """``fpstation --help`` (and --version, and every command's parser) builds without OpenCV,
+    SciPy, SQLAlchemy, Open3D or Textual: the commands import them when they run (eval, which
+    imports every evaluation module to list its stages, once made --version take seconds)."""
+    import sys
+    code = ("import sys, station.cli; station.cli.build_parser(); "
+            "print(' '.join(m for m in ('cv2', 'scipy', 'sqlalchemy', 'open3d', 'textual', "
+            "'core.minutiae', 'db.export') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            timeout=120, cwd=Path(__file__).resolve().parent.parent)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == [], result.stdout
+    assert "--root" in cli("eval", "fvc", "--help").stdout          # eval still lists on demand
+    assert "contactless" in cli("eval", "--help").stdout

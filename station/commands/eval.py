@@ -23,8 +23,31 @@ def _stages() -> dict:
 
 
 def register(sub) -> None:
-    parser = sub.add_parser("eval", help="measure a pipeline stage and print its figures",
-                            description=__doc__)
+    # The stages' parsers are built when ``eval`` runs (stage_parser): building them imports
+    # every evaluation module, and with them OpenCV, SciPy and the matchers, which every other
+    # command (even ``fpstation --version``) would otherwise load first.
+    parser = sub.add_parser("eval", help=HELP, description=__doc__, add_help=False,
+                            usage="fpstation eval [-h] STAGE ...")
+    parser.add_argument("-h", "--help", action=_StageHelp, nargs=0,
+                        help="show the stages and exit")
+    parser.add_argument("arguments", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    parser.set_defaults(func=_dispatch)
+
+
+HELP = "measure a pipeline stage and print its figures"
+
+
+class _StageHelp(argparse.Action):
+    def __call__(self, parser, namespace, values, option_string=None):
+        stage_parser().print_help()
+        parser.exit()
+
+
+def stage_parser() -> argparse.ArgumentParser:
+    """The parser of ``fpstation eval``'s arguments: one sub-command per evaluation module."""
+    from station.cli import PlainHelpParser
+
+    parser = PlainHelpParser(prog="fpstation eval", description=__doc__)
     stage_sub = parser.add_subparsers(dest="stage", metavar="STAGE", required=True)
     for name, module in _stages().items():
         p = stage_sub.add_parser(name, help=module.HELP, description=module.HELP)
@@ -37,7 +60,12 @@ def register(sub) -> None:
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         if hasattr(module, "add_arguments"):
             module.add_arguments(p)
-        p.set_defaults(func=_run, stage_module=module)
+        p.set_defaults(stage_module=module)
+    return parser
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    return _run(stage_parser().parse_args(args.arguments))
 
 
 def _progress(quiet: bool):

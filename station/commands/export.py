@@ -11,7 +11,7 @@ from station.commands.db import add_database_arguments
 
 
 def register(sub) -> None:
-    from db.export import PARTS
+    from db.parts import PARTS
     parser = sub.add_parser("export", help="export the database for an AFIS or for research "
                                            "(docs/formats/export.md)", description=__doc__)
     parser.add_argument("--out", required=True, metavar="DIR",

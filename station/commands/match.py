@@ -12,10 +12,6 @@ from dataclasses import replace
 from pathlib import Path
 
 from core.image import ImageModality
-from core.minutiae import get_extractor
-from core.minutiae.match import DEFAULT_MATCH, match
-from core.minutiae.mcc import build_template
-from core.templates import read_template
 from station.finger_input import is_template, read_finger_image
 
 
@@ -42,6 +38,9 @@ def load_minutiae(path: Path, ppi: float | None, modality: str):
     -------
     minutiae : list of Minutia; ppi : float; source : "template" or "image".
     """
+    from core.minutiae import get_extractor
+    from core.templates import read_template
+
     if is_template(path):
         template = read_template(path)
         minutiae = template.views[0].minutiae if template.views else []
@@ -51,6 +50,9 @@ def load_minutiae(path: Path, ppi: float | None, modality: str):
 
 
 def _run(args: argparse.Namespace) -> int:
+    from core.minutiae.match import DEFAULT_MATCH, match
+    from core.minutiae.mcc import build_template
+
     ma, ppi_a, src_a = load_minutiae(args.a, args.ppi, args.modality)
     mb, ppi_b, src_b = load_minutiae(args.b, args.ppi, args.modality)
     q = replace(DEFAULT_MATCH, consolidation=args.score)

@@ -12,7 +12,6 @@ from pathlib import Path
 
 from core.image import ImageModality
 from core.minutia import MinutiaType
-from core.minutiae import available_extractors, get_extractor
 from core.templates import TemplateFormat, save_template, template_from_minutiae
 from station.finger_input import read_finger_image
 from station.outputs import FORCE_HELP, check_output_file
@@ -36,7 +35,8 @@ def register(sub) -> None:
                         default=ImageModality.CONTACT.value,
                         help="image kind; chooses the parameter set (default contact)")
     parser.add_argument("--extractor", default="fpstation",
-                        help=f"extractor name ({', '.join(available_extractors())})")
+                        help="extractor name (default fpstation; an unknown name is answered "
+                             "with the known ones)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.set_defaults(func=_run)
 
@@ -51,6 +51,8 @@ def minutiae_to_dicts(minutiae) -> list[dict]:
 def _run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_output_file(args.out, args.force)
+    from core.minutiae import get_extractor
+
     image = read_finger_image(args.image, args.ppi, ImageModality(args.modality))
     result = get_extractor(args.extractor, keep_maps=False).extract(image)
     if args.out is not None:

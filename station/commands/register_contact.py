@@ -11,7 +11,6 @@ import json
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from core.atomic import atomic_write_bytes
@@ -76,6 +75,8 @@ def result_dict(reg, gallery) -> dict:
 
 def deformation_picture(reg, impression) -> np.ndarray:
     """Generic (left) and pose-aware (right) deformation fields on the impression, side by side."""
+    import cv2
+
     from core.register.deformation import draw_field
 
     left = draw_field(impression.pixels, reg.deformation_generic)
@@ -89,6 +90,8 @@ def deformation_picture(reg, impression) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     """Read both inputs, register, write the files; exit status 0 (also when not registered:
     that is a result, given with its reason)."""
+    import cv2
+
     from core.image import ImageModality
     from core.io.image_io import read_image, write_image
     from core.io.pointcloud_io import read_point_cloud
