@@ -99,16 +99,17 @@ def phantom_finger(seed: int, kind, *, profile: str = "full", hard: bool | str =
 
 
 def _fused_cloud(scans):
-    """The fusion stage's cloud (``core.fusion.fuse``, issue 12) taken into the finger frame (by
-    the left scan's true pose), so that the photos' truth applies; where the scans were not
-    fused, the left scan alone (as the pipeline stage does)."""
-    from core.fusion import fuse
+    """The fusion stage's cloud in the finger frame (:func:`station.evaluation._fused.
+    fused_in_finger_frame`), so that the photos' truth applies; where the scans were not fused,
+    the left scan alone (as the pipeline stage does)."""
     from core.pointcloud import PointCloud
+    from station.evaluation._fused import fused_in_finger_frame
 
     left, right = scans                       # SCAN_SIDES order: scan-left, scan-right
-    result = fuse(left.cloud, right.cloud)
-    cloud = result.fused if result.fused is not None else left.cloud
-    return PointCloud(left.pose.inverse().apply(np.asarray(cloud.points)))
+    _result, points = fused_in_finger_frame(left, right)
+    if points is None:
+        points = left.pose.inverse().apply(np.asarray(left.cloud.points))
+    return PointCloud(points)
 
 
 # ------------------------------------------------------------------------------------- figures
