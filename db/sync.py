@@ -7,14 +7,14 @@ progress").
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from sqlalchemy import delete, insert, select, update
 
 from core.errors import SessionError
 from core.finger import FingerPosition
-from core.session import MANIFEST_NAME, read_session
+from core.session import MANIFEST_NAME, Session, read_session
 from core.session_manifest import SessionManifest
 from db.blobstore import crash_point
 from db.engine import Database
@@ -29,12 +29,17 @@ __all__ = ["SyncResult", "sync_session"]
 @dataclass(frozen=True)
 class SyncResult:
     """What a sync did: ``status`` is ``imported`` (first time), ``extended`` (new captures
-    added), ``unchanged``, or the import's ``resumed`` / ``already-imported``."""
+    added), ``unchanged``, or the import's ``resumed`` / ``already-imported``.
+
+    ``session`` is the session as this sync read it: every capture it lists is in the database
+    (the runner takes a finger's inputs from it rather than reading the folder again, when the
+    writer may have recorded more meanwhile)."""
 
     session_uid: str
     session_db_id: int
     status: str
     new_captures: int
+    session: Session | None = field(default=None, compare=False, repr=False)
 
 
 def sync_session(database: Database, folder: str | os.PathLike) -> SyncResult:
@@ -70,7 +75,7 @@ def sync_session(database: Database, folder: str | os.PathLike) -> SyncResult:
         stored = None
         if row is not None and row.status == "complete":
             if row.source_sha256 == manifest_sha:
-                return SyncResult(m.session_id, row.id, "unchanged", 0)
+                return SyncResult(m.session_id, row.id, "unchanged", 0, session)
             stored_sha = s.scalar(select(SessionFile.blob_sha256).where(
                 SessionFile.session_id == row.id, SessionFile.role == "manifest"))
             stored = SessionManifest.from_json(database.blobs.read_bytes(stored_sha),
@@ -84,7 +89,7 @@ def sync_session(database: Database, folder: str | os.PathLike) -> SyncResult:
         with database.read_session() as s:
             sid = s.scalar(select(EnrollmentSession.id)
                            .where(EnrollmentSession.uid == m.session_id))
-        return SyncResult(m.session_id, sid, result.status, result.captures)
+        return SyncResult(m.session_id, sid, result.status, result.captures, session)
 
     problem = _extension_problem(stored, m, known)
     if problem:
@@ -153,7 +158,7 @@ def sync_session(database: Database, folder: str | os.PathLike) -> SyncResult:
 
     _retrying(commit)
     crash_point("sync committed")
-    return SyncResult(m.session_id, session_db_id, "extended", len(new))
+    return SyncResult(m.session_id, session_db_id, "extended", len(new), session)
 
 
 def _extension_problem(stored: SessionManifest, new: SessionManifest,

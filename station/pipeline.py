@@ -642,7 +642,7 @@ class PipelineRunner:
                     self._set(job, key, StageState.CANCELLED, message="cancelled by the operator")
             return
         synced = sync_session(self.database, job.folder)
-        session = read_session(job.folder, verify=False)
+        session = synced.session     # as stored: every capture it lists has its database row
         job.session_uid = session.manifest.session_id
         inputs = FingerInputs.from_session(session, job.position)
         finger_id, captures = _finger_rows(self.database, synced.session_db_id, job.position)

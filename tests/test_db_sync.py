@@ -142,6 +142,8 @@ def test_a_capture_recorded_while_the_manifest_is_read_waits_for_the_next_sync(
     result = sync_session(database, folder)
     assert written and result.status == ("imported" if first_sync else "extended")
     assert len(_rows(database)) == 2          # the manifest as read; the third capture waits
+    # what the runner takes a finger's inputs from: the session as read, all of it stored
+    assert {c.id for c in result.session.manifest.all_captures()} == set(_rows(database))
     with database.read_session() as s:
         row = s.scalar(select(EnrollmentSession))
         assert row.source_sha256 != sha256_file(folder / "session.json")
