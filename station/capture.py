@@ -45,6 +45,10 @@ ROLE_OF: dict[CaptureModality, str] = {CaptureModality.SCAN_3D: "scanner",
                                        CaptureModality.CONTACT_FRAME: "contact"}
 
 
+#: Device states in which a failed call means the device is gone (reconnect and try again).
+_GONE = (DeviceState.LOST, DeviceState.ERROR, DeviceState.OPENING, DeviceState.CLOSED)
+
+
 class ControllerBusyError(StationError):
     """Another capture is in progress (one capture at a time; wait for it or cancel it)."""
 
@@ -733,28 +737,11 @@ class CaptureController:
                                           f"within {self._timeout(request.modality):g} s")
                 try:
                     result = self._call(device, request, remaining)
-                except (DeviceDisconnectedError, DeviceUnavailableError) as exc:
-                    if not self._reconnect(request, role, supervisor, exc):
-                        kind = "cancelled" if self._cancel.is_set() else "lost"
-                        return CaptureOutcome(kind, request, message=f"{role} did not come back: "
-                                              f"{exc}")
-                    continue
-                except DeviceStateError as exc:
-                    if isinstance(exc, RecordingError):
-                        return CaptureOutcome("error", request, message=str(exc))
-                    if device.state in (DeviceState.LOST, DeviceState.ERROR,
-                                        DeviceState.OPENING, DeviceState.CLOSED):
-                        if not self._reconnect(request, role, supervisor, exc):
-                            kind = "cancelled" if self._cancel.is_set() else "lost"
-                            return CaptureOutcome(kind, request, message=str(exc))
-                        continue
-                    return CaptureOutcome("error", request, message=str(exc))
-                except DeviceTimeoutError as exc:
-                    if self._cancel.is_set():
-                        return CaptureOutcome("cancelled", request, message="cancelled")
-                    return CaptureOutcome("timeout", request, message=str(exc))
                 except DriverError as exc:
-                    return CaptureOutcome("error", request, message=f"{role}: {exc}; try again")
+                    outcome = self._failed(request, role, device, supervisor, exc)
+                    if outcome is None:     # the device came back: capture again
+                        continue
+                    return outcome
                 if isinstance(result, RetryResult):
                     return CaptureOutcome("retry", request, quality=result.reason.value,
                                           message=result.message)
@@ -772,6 +759,28 @@ class CaptureController:
                              kind=FingerPosition(request.position).kind.value, **extra)
         return CaptureOutcome("acknowledged", request, captures, report,
                               snapshot=self.protocol.snapshot())
+
+    def _failed(self, request: CaptureRequest, role: str, device: Device,
+                supervisor: Supervisor, exc: DriverError) -> CaptureOutcome | None:
+        """How a device error ends the capture, or None when the device was lost and came back
+        within ``reconnect_s`` (then the capture is tried again)."""
+        if isinstance(exc, (DeviceDisconnectedError, DeviceUnavailableError)):
+            lost_message = f"{role} did not come back: {exc}"
+        elif isinstance(exc, DeviceStateError) and not isinstance(exc, RecordingError) \
+                and device.state in _GONE:
+            lost_message = str(exc)
+        elif isinstance(exc, DeviceStateError):     # a refused recording, a device not ready
+            return CaptureOutcome("error", request, message=str(exc))
+        elif isinstance(exc, DeviceTimeoutError):
+            if self._cancel.is_set():
+                return CaptureOutcome("cancelled", request, message="cancelled")
+            return CaptureOutcome("timeout", request, message=str(exc))
+        else:
+            return CaptureOutcome("error", request, message=f"{role}: {exc}; try again")
+        if self._reconnect(request, role, supervisor, exc):
+            return None
+        kind = "cancelled" if self._cancel.is_set() else "lost"
+        return CaptureOutcome(kind, request, message=lost_message)
 
     def _timeout(self, modality: CaptureModality) -> float:
         t = self.timeouts
