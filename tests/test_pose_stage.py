@@ -68,6 +68,10 @@ def test_runner_stores_the_pose_of_a_single_scan_without_fusion(tmp_path):
             angles = (row.roll_deg, row.pitch_deg, row.yaw_deg)
             blob = art.blob_sha256
             pose = Pose(np.array(row.figures["pose"]["rotation"]))
+            # stored as every stage stores figures: rounded, so a resumed run stores the same
+            from station.stored_figures import reproducible
+            assert row.figures == reproducible(row.figures)
+            assert angles == tuple(reproducible(list(angles)))
         true = _true_pose("scan-left")
         assert angles == pytest.approx(true.euler_deg, abs=0.5)
         assert _residual_deg(true, pose.rotation).max() < 0.5

@@ -13,6 +13,7 @@ import numpy as np
 from core.pointcloud import PointCloud
 from core.posenorm import PoseNormalisation, normalise_pose
 from core.posenorm.normalise import N_SLICES, STABLE_BAND
+from station.stored_figures import number, reproducible
 
 __all__ = ["NAME", "STAGE", "TITLE", "REQUIRES", "USES", "PARAMETERS", "NORMALISED_SUBTYPE",
            "PoseStageResult", "compute", "store", "compute_pose", "store_pose", "store_declined"]
@@ -100,20 +101,23 @@ def store_pose(database, finger_id: int, result: PoseStageResult, *, session_id:
                                     "source": result.source})
     roll, pitch, yaw = norm.angles_deg
     fits = norm.sections
-    figures = {"source": result.source, "pose": norm.pose.to_dict(),
-               "roll_std_deg": norm.roll_std_deg, "pitch_std_deg": norm.pitch_std_deg,
-               "yaw_std_deg": norm.yaw_std_deg, "tip_confidence": norm.tip_confidence,
-               "pad_confidence": norm.pad_confidence, "anisotropy": norm.anisotropy,
-               "elongation": norm.elongation, "points_used": norm.points_used,
-               "slices": len(fits), "band_slices": int(np.count_nonzero(fits.in_band)),
-               "warnings": list(norm.warnings), "cloud_artifact_id": artifact}
+    # stored figures are reproducible (station.stored_figures), as the other stages store them
+    figures = reproducible({
+        "source": result.source, "pose": norm.pose.to_dict(),
+        "roll_std_deg": norm.roll_std_deg, "pitch_std_deg": norm.pitch_std_deg,
+        "yaw_std_deg": norm.yaw_std_deg, "tip_confidence": norm.tip_confidence,
+        "pad_confidence": norm.pad_confidence, "anisotropy": norm.anisotropy,
+        "elongation": norm.elongation, "points_used": norm.points_used,
+        "slices": len(fits), "band_slices": int(np.count_nonzero(fits.in_band)),
+        "warnings": list(norm.warnings), "cloud_artifact_id": artifact})
+    columns = {"roll_deg": roll, "pitch_deg": pitch, "yaw_deg": yaw,
+               "roll_confidence": norm.roll_confidence, "pitch_confidence": norm.pitch_confidence,
+               "yaw_confidence": norm.yaw_confidence, "pose_confidence": min(norm.confidences)}
     result_id = record_result(
         database, finger_id, STAGE, session_id=session_id, pipeline_run_id=pipeline_run_id,
         capture_id=source_capture_id, method=f"ellipse-{norm.method}/{norm.roll_method}",
         inliers=int(np.count_nonzero(fits.line_weights > 0)), figures=figures,
-        roll_deg=roll, pitch_deg=pitch, yaw_deg=yaw, roll_confidence=norm.roll_confidence,
-        pitch_confidence=norm.pitch_confidence, yaw_confidence=norm.yaw_confidence,
-        pose_confidence=min(norm.confidences))
+        **{k: number(v) for k, v in columns.items()})
     return {"result_id": result_id, "artifact_id": artifact}
 
 
