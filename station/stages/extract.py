@@ -60,12 +60,13 @@ def image_minutiae(image) -> tuple[list, int]:
     return list(result.minutiae), int(round(result.quality))
 
 
-def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemplate, list]:
+def _template(item: StageImage, position: int, extractor) -> tuple[ExtractedTemplate, list]:
     """The image's ISO record, and the minutiae as that record gives them back (whole pixels,
     2-degree directions): scores are computed from what is stored, so the exported templates
     give the same scores to any tool that reads them."""
     from core.templates import fit_view, read_template, template_from_minutiae, write_iso
 
+    image = item.image
     result = extractor.extract(image)
     h, w = image.shape
     minutiae = fit_view(result.minutiae, w, h)
@@ -77,7 +78,7 @@ def _template(name: str, image, position: int, extractor) -> tuple[ExtractedTemp
     iso = write_iso(record)
     back = read_template(iso)
     ppi = float(back.x_ppi or image.ppi)       # the record keeps pixels per cm
-    return ExtractedTemplate(name, len(minutiae), iso, ppi, None, None), \
+    return ExtractedTemplate(item.name, len(minutiae), iso, ppi, item.capture, item.artifact), \
         list(back.views[0].minutiae)
 
 
@@ -97,9 +98,8 @@ def compute(inputs: FingerInputs, upstream: dict, progress) -> ExtractResult:
     templates, minutiae = [], []
     for k, item in enumerate(images):
         progress(0.8 * k / len(images), f"minutiae of {item.name}")
-        t, m = _template(item.name, item.image, inputs.position, extractor)
-        templates.append(ExtractedTemplate(t.name, t.minutiae, t.iso, t.ppi, item.capture,
-                                           item.artifact))
+        t, m = _template(item, inputs.position, extractor)
+        templates.append(t)
         minutiae.append(m)
     progress(0.8, "genuine scores")
     scores = [match(minutiae[i], minutiae[i + 1], templates[i].ppi, templates[i + 1].ppi,
