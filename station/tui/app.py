@@ -26,8 +26,8 @@ from station import capture as notes
 from station.capture import CaptureController, ControllerBusyError, unfinished_sessions
 from station.pipeline import STAGE_ORDER, PipelineRunner, stage_infos
 from station.tui.config import TuiConfig
-from station.tui.messages import (ControllerNote, ExportDone, ReplayStep, ResumeOffer,
-                                  StageNote, StationOpened, StationProblem)
+from station.tui.messages import (ControllerNote, DevicesRefreshed, ExportDone, ReplayStep,
+                                  ResumeOffer, StageNote, StationOpened, StationProblem)
 from station.tui.screens.base import StationScreen
 from station.tui.screens.capture import CaptureScreen
 from station.tui.screens.help import HelpScreen
@@ -86,7 +86,6 @@ class StationApp(App):
             self.sessions_root = user_folder("data") / "sessions"
         self._stop = threading.Event()
         self._station_closed = False
-        self._opened = False
         self._submitted: dict[int, int] = {}
         self._loading: set[int] = set()
         self.title = f"fpstation · {config.station_name}"
@@ -233,9 +232,6 @@ class StationApp(App):
         changed |= self.state.set_phone_url(message.phone_url)
         changed |= self.state.set_database(message.database)
         self._redraw(changed)
-        if self._opened:              # a device refresh (every 2 s) sends the same message
-            return
-        self._opened = True
         self.set_interval(2.0, self.refresh_devices)
         if self.config.replay is not None:
             self._start_replay()
@@ -267,7 +263,11 @@ class StationApp(App):
             phone = self.controller.phone_url
         except FpstationError:
             return
-        self.post_message(StationOpened(statuses, phone, self.state.database))
+        self.post_message(DevicesRefreshed(statuses, phone))
+
+    def on_devices_refreshed(self, message: DevicesRefreshed) -> None:
+        self._redraw(self.state.set_devices(message.devices)
+                     | self.state.set_phone_url(message.phone_url))
 
     def on_controller_note(self, message: ControllerNote) -> None:
         note = message.note

@@ -10,8 +10,8 @@ from typing import Any
 
 from textual.message import Message
 
-__all__ = ["ControllerNote", "StageNote", "StationOpened", "StationProblem", "ResumeOffer",
-           "ExportDone", "ReplayStep"]
+__all__ = ["ControllerNote", "StageNote", "StationOpened", "DevicesRefreshed", "StationProblem",
+           "ResumeOffer", "ExportDone", "ReplayStep"]
 
 
 @dataclass
@@ -35,6 +35,14 @@ class StationOpened(Message):
     devices: dict
     phone_url: str | None
     database: str
+
+
+@dataclass
+class DevicesRefreshed(Message):
+    """The devices' states and the phone URL as the 2-s refresh read them."""
+
+    devices: dict
+    phone_url: str | None
 
 
 @dataclass

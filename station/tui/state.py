@@ -146,9 +146,13 @@ class StationState:
     # -- setters the app calls --------------------------------------------------------------
 
     def set_devices(self, statuses: dict) -> frozenset[str]:
-        """The controller's device list (``{role: DeviceStatus}``)."""
+        """The controller's device list (``{role: DeviceStatus}``); nothing changes when it is
+        the list shown already (the 2-s refresh mostly reads the same)."""
+        devices = {role: _device_view(s) for role, s in statuses.items()}
+        if devices == self.devices and not self.devices_opening:
+            return frozenset()
         self.devices_opening = False
-        self.devices = {role: _device_view(s) for role, s in statuses.items()}
+        self.devices = devices
         return self._touch("devices")
 
     def set_phone_url(self, url: str | None) -> frozenset[str]:
