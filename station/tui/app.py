@@ -86,7 +86,6 @@ class StationApp(App):
             self.sessions_root = user_folder("data") / "sessions"
         self._stop = threading.Event()
         self._station_closed = False
-        self._submitted: dict[int, int] = {}
         self._loading: set[int] = set()
         self.title = f"fpstation · {config.station_name}"
         # Textual replaces sys.stderr once it runs, and multiprocessing's resource tracker
@@ -274,10 +273,8 @@ class StationApp(App):
         changed = self.state.apply(note)
         if isinstance(note, notes.FingerCaptured):
             self._submit(note.folder, note.position)
-        elif isinstance(note, notes.SessionStarted):
-            self._submitted.clear()
-            if note.resumed:
-                self._resubmit(note.folder)
+        elif isinstance(note, notes.SessionStarted) and note.resumed:
+            self._resubmit(note.folder)
         elif isinstance(note, notes.StepSkipped):
             self._replay_next()
         elif isinstance(note, notes.PedalPressed):
@@ -315,7 +312,6 @@ class StationApp(App):
                           "database setting and resume the session.")
             return
         job = self.runner.submit(folder, position)
-        self._submitted[int(position)] = job
         self._redraw(self.state.set_processing(position, job, self.runner.job_state(job)))
 
     def _resubmit(self, folder: Path) -> None:
@@ -327,7 +323,6 @@ class StationApp(App):
         changed = frozenset()
         for job in process_session(self.runner, folder):
             finger = self.runner.job_state(job)
-            self._submitted[finger.position] = job
             changed |= self.state.set_processing(finger.position, job, finger)
         self._redraw(changed)
 
@@ -543,7 +538,6 @@ class StationApp(App):
                 self._problem("The session cannot be closed", str(exc))
                 return
         self._redraw(self.state.close_session())
-        self._submitted.clear()
         self.action_new_session()
 
     def action_export(self) -> None:

@@ -88,8 +88,6 @@ class CaptureView:
     quality: Any = None
     preview: Any = None
     capture_ids: tuple[str, ...] = ()
-    #: The controller has asked the device (False between the key press and that moment).
-    started: bool = False
 
     @property
     def busy(self) -> bool:
@@ -105,13 +103,10 @@ class RejectionView:
 
 class StationState:
     """Everything the screens show. Mutated only on the UI's thread, by :meth:`apply` and the
-    few setters below; ``revision`` grows with each change and ``changed`` names the parts the
-    last change touched."""
+    few setters below, each returning the parts it changed."""
 
     def __init__(self, clock: Callable[[], datetime] | None = None):
         self.clock = clock or utc_now
-        self.revision = 0
-        self.changed: frozenset[str] = frozenset()
         self.devices: dict[str, DeviceView] = {}
         self.device_events: deque[DeviceEventView] = deque(maxlen=HISTORY)
         self.devices_opening = True
@@ -126,19 +121,16 @@ class StationState:
         #: finger position -> its processing (the newest job of the finger in this session).
         self.processing: dict[int, FingerState] = {}
         self.jobs: dict[int, int] = {}
-        self.pedal_presses = 0
         #: finger position -> its results (``station.tui.report.FingerReport``), once read.
         self.reports: dict[int, Any] = {}
         self.export_text = ""
         self.database: str = ""
-        self.problem: str = ""
 
     # -- bookkeeping ------------------------------------------------------------------------
 
-    def _touch(self, *parts: str) -> frozenset[str]:
-        self.revision += 1
-        self.changed = frozenset(parts)
-        return self.changed
+    @staticmethod
+    def _touch(*parts: str) -> frozenset[str]:
+        return frozenset(parts)
 
     def _now(self) -> str:
         return self.clock().strftime("%H:%M:%S")
@@ -188,8 +180,8 @@ class StationState:
         self.export_text = text
         return self._touch("export")
 
-    def set_database(self, url: str, problem: str = "") -> frozenset[str]:
-        self.database, self.problem = url, problem
+    def set_database(self, url: str) -> frozenset[str]:
+        self.database = url
         return self._touch("session")
 
     def _new_session(self, session: SessionView | None,
@@ -240,11 +232,11 @@ class StationState:
             SessionView(Path(n.folder), n.session_id, n.snapshot.subject, n.resumed), n.snapshot)
 
     def _capture_started(self, n: notes.CaptureStarted) -> frozenset[str]:
-        self.capture = CaptureView("capturing", n.request, started=True)
+        self.capture = CaptureView("capturing", n.request)
         return self._touch("capture")
 
     def _capture_waiting(self, n: notes.CaptureWaiting) -> frozenset[str]:
-        self.capture = CaptureView("waiting", n.request, n.message, started=True)
+        self.capture = CaptureView("waiting", n.request, n.message)
         return self._touch("capture")
 
     def _capture_retry(self, n: notes.CaptureRetry) -> frozenset[str]:
@@ -283,10 +275,6 @@ class StationState:
                 "failed", "cancelled", "retry") else self.capture
         return self._touch("protocol", "capture")
 
-    def _pedal(self, n: notes.PedalPressed) -> frozenset[str]:
-        self.pedal_presses += 1
-        return self._touch("devices")
-
     def _finished(self, n: notes.SessionFinished) -> frozenset[str]:
         if self.session is not None:
             self.session = replace(self.session, finished=True)
@@ -322,12 +310,6 @@ class StationState:
         """Fingers whose processing has not finished."""
         return [p for p, f in self.processing.items() if not f.finished]
 
-    def modality_role(self) -> str | None:
-        req = self.current_request
-        if req is None:
-            return None
-        return notes.ROLE_OF.get(req.modality)
-
     def wants_phone(self) -> bool:
         req = self.capture.request if self.capture.busy else self.current_request
         return req is not None and req.modality == CaptureModality.PHOTO
@@ -354,9 +336,9 @@ _HANDLERS: dict[type, Callable[[StationState, Any], frozenset[str]]] = {
     notes.CaptureFailed: StationState._failed,
     notes.StepSkipped: StationState._skipped,
     notes.ProtocolMoved: StationState._moved,
-    notes.PedalPressed: StationState._pedal,
     notes.SessionFinished: StationState._finished,
     StageEvent: StationState._stage_event,
 }
 
-# FingerCaptured is handled by the app (it submits the finger to the runner).
+# FingerCaptured and PedalPressed are handled by the app (it submits the finger to the runner;
+# it captures).

@@ -79,6 +79,4 @@ class StartScreen(StationScreen):
             text.append(f"   configuration: {cfg.config_source or 'given by the caller'}\n")
             text.append(f"sessions: {self.app.sessions_root}\n")
             text.append(f"database: {state.database or 'connecting…'}")
-            if state.problem:
-                text.append(f"\n{state.problem}", "bold red")
             self.query_one("#station-info", Static).update(text)

@@ -46,12 +46,8 @@ class DeviceTable(DataTable):
             if dev.attempts and dev.state != "ready":
                 problem = f"{problem} (attempt {dev.attempts})".strip()
             self.add_row(ROLE_TITLES.get(role, role),
-                         Text(_shown_state(role, dev.state), STATE_STYLE.get(dev.state, "")),
+                         Text(dev.state, STATE_STYLE.get(dev.state, "")),
                          dev.identity, dev.url, problem[:60], key=role)
-
-
-def _shown_state(role: str, state: str) -> str:
-    return state
 
 
 class DeviceStrip(Static):
@@ -65,9 +61,8 @@ class DeviceStrip(Static):
         for role, dev in state.devices.items():
             if text:
                 text.append("   ")
-            shown = _shown_state(role, dev.state)
             text.append(f"{ROLE_TITLES.get(role, role)} ")
-            text.append(f"● {shown}", STATE_STYLE.get(dev.state, ""))
+            text.append(f"● {dev.state}", STATE_STYLE.get(dev.state, ""))
         self.update(text)
 
 
