@@ -240,9 +240,9 @@ class StationApp(App):
         if event.state == WorkerState.ERROR:
             error = event.worker.error
             log.error("worker %s failed", event.worker.name, exc_info=error)
-            self._problem("Something went wrong inside the station",
-                          f"{type(error).__name__}: {error}; note what you did and tell the "
-                          "station's maintainer (the log has the details).")
+            self._problem("Something went wrong inside the station", _failure(
+                error, "note what you did and tell the station's maintainer (the log has the "
+                       "details)"))
 
     def on_station_problem(self, message: StationProblem) -> None:
         self._problem(message.title, message.text)
@@ -352,7 +352,8 @@ class StationApp(App):
             log.exception("results of finger %d", position)
             report = None
             self.call_from_thread(self.notify, f"Results of {finger_label(position)} cannot be "
-                                  f"read: {exc}", severity="error")
+                                  f"read: {exc}; Ctrl+R on the results screen reads them again",
+                                  severity="error")
         self.call_from_thread(self._report_read, position, session_uid, report)
 
     def _report_read(self, position: int, session_uid: str, report) -> None:
@@ -458,8 +459,8 @@ class StationApp(App):
             record_consent(self.database, pseudonym, self.state.clock())
         except Exception as exc:
             log.exception("consent of %s", pseudonym)
-            self.post_message(StationProblem("The consent was not stored",
-                                             f"{exc}; note it on paper and tell the data manager."))
+            self.post_message(StationProblem("The consent was not stored", _failure(
+                exc, "note it on paper and tell the data manager")))
 
     def action_offer_resume(self) -> None:
         if not self._need_controller():
@@ -614,7 +615,7 @@ class StationApp(App):
             error = str(exc)
         except Exception as exc:   # the capture thread must report, never die silently
             log.exception("capture")
-            error = f"{type(exc).__name__}: {exc}; the capture was not acknowledged, try again"
+            error = _failure(exc, "the capture was not acknowledged, try again")
         self.call_from_thread(self._capture_ended, outcome, error)
         if outcome is not None and outcome.acknowledged and self.config.preview != "none" \
                 and outcome.request.modality == CaptureModality.SCAN_3D and outcome.captures:
@@ -726,6 +727,14 @@ class StationApp(App):
             else:
                 self.action_capture()
             return
+
+
+def _failure(exc: BaseException, advice: str) -> str:
+    """An unexpected exception and what to do, as one sentence: the error modal shows only a
+    message's first sentence, so the exception's text is cut to its own first one (else the
+    advice after it would never be shown)."""
+    text = " ".join(str(exc).split()).partition(". ")[0].rstrip(".")
+    return f"{type(exc).__name__}{': ' + text if text else ''}; {advice}"
 
 
 def _redact(url: str) -> str:
