@@ -412,6 +412,9 @@ class StationApp(App):
             self._problem("The station is not ready",
                           "The device configuration could not be read; fix it and start again.")
             return False
+        if any(w.group == "resume-session" and not w.is_finished for w in self.workers):
+            self.notify("A session is being resumed: its captures are being checked.")
+            return False
         return True
 
     def action_new_session(self) -> None:
@@ -483,12 +486,19 @@ class StationApp(App):
             self.controller.operator = start.operator
         if self.state.session is not None:
             self._redraw(self.state.close_session())
+        self.resume_session(folder)
+
+    @work(thread=True, group="resume-session", exclusive=True, exit_on_error=False)
+    def resume_session(self, folder: Path) -> None:
+        """Resume ``folder`` (worker thread: every capture file is hashed again first, which
+        takes seconds for a long session); SessionStarted reaches the UI as a notification."""
         try:
             self.controller.resume_session(folder)
         except FpstationError as exc:
-            self._problem("The session cannot be resumed", str(exc))
+            self.post_message(StationProblem("The session cannot be resumed", str(exc)))
             return
-        self.action_show("capture")
+        if not self._station_closed:
+            self.call_from_thread(self.action_show, "capture")
 
     def action_finish_session(self) -> None:
         snap = self.state.protocol
