@@ -139,9 +139,11 @@ class StationApp(App):
         phone_url = self.controller.phone_url
         url = ""
         try:
+            from sqlalchemy.engine import make_url
+
             from db.engine import connect
             self.database = connect(self.config.database, self.config.data_dir)
-            url = self.database.url if hasattr(self.database, "url") else str(self.config.database)
+            url = make_url(self.database.url).render_as_string(hide_password=True)
             self.runner = PipelineRunner(self.database, workers=self.config.workers,
                                          stages=self.stages)
             self.runner.subscribe(self._on_runner_thread)
@@ -149,7 +151,7 @@ class StationApp(App):
             problem = ("The database cannot be opened", str(exc))
         if self._station_closed:
             return
-        self.post_message(StationOpened(devices, phone_url, _redact(url)))
+        self.post_message(StationOpened(devices, phone_url, url))
         if problem:
             self.post_message(StationProblem(*problem))
         if "trigger" in devices:
@@ -745,16 +747,6 @@ def _failure(exc: BaseException, advice: str) -> str:
     advice after it would never be shown)."""
     text = " ".join(str(exc).split()).partition(". ")[0].rstrip(".")
     return f"{type(exc).__name__}{': ' + text if text else ''}; {advice}"
-
-
-def _redact(url: str) -> str:
-    """A database URL without its password."""
-    if "@" in url and "://" in url:
-        scheme, rest = url.split("://", 1)
-        cred, host = rest.rsplit("@", 1)
-        user = cred.split(":", 1)[0]
-        return f"{scheme}://{user}:***@{host}"
-    return url
 
 
 def make_app(config: TuiConfig) -> StationApp:
