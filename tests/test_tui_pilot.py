@@ -41,7 +41,8 @@ def test_enrollment_of_two_fingers(tmp_path, monkeypatch):
             # finger 2, scan-left by the pedal, then a retake (r) of it
             first = await capture_current(pilot, app, booth, pedal=True)
             assert first.request.step == "scan-left"
-            assert "PASS" in visible(app, "#quality") or "RETAKE" in visible(app, "#quality")
+            verdict = " PASS " if first.quality.verdict == "pass" else " RETAKE "
+            assert f"scan-left: {verdict}" in visible(app, "#quality")   # the verdict judged
             last = app.state.protocol.last
             booth.present(request_for(last, CaptureModality.SCAN_3D, retake=True))
             await pilot.press("r")
