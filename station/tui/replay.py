@@ -12,11 +12,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from station.capture import ROLE_OF
 from station.tui.config import ReplayPlan, TuiConfig
 
 __all__ = ["replay_config", "run_replay_tui"]
 
-_ROLE_MODALITY = {"scanner": "scan-3d", "contact": "contact-frame", "phone": "photo"}
+#: The capture modality of each device role (station.capture.ROLE_OF, turned round).
+_MODALITY_OF = {role: modality for modality, role in ROLE_OF.items()}
 
 
 def replay_config(folder: Path, *, database: str | None = None, data_dir=None,
@@ -44,7 +46,7 @@ def replay_config(folder: Path, *, database: str | None = None, data_dir=None,
     m = recorded.manifest
     operator = ReplayOperator(recorded)
     devices = {role: url for role, url in replay_devices(folder).items()
-               if recorded.captures(modality=_ROLE_MODALITY[role])}
+               if recorded.captures(modality=_MODALITY_OF[role])}
     now = (clock or utc_now)()
     plan = ReplayPlan(source=folder, subject=m.subject_pseudonym,
                       fingers=tuple(int(f.position) for f in m.fingers), operator=operator,
