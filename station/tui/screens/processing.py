@@ -52,10 +52,8 @@ class ProcessingScreen(StationScreen):
             finger = state.processing.get(position)
             if finger is None:
                 row.remove()
-            elif row.is_mounted and row.children:
-                row.show(finger)
             else:
-                self.call_after_refresh(self._show_row, position)
+                row.show(finger)
         active = state.processing_active()
         head = Text()
         if not state.processing:
@@ -70,9 +68,3 @@ class ProcessingScreen(StationScreen):
         notes = [f"{i.name}: {i.note}" for i in infos if not i.available]
         self.query_one("#stage-notes", Static).update(
             Text("Stages " + "; ".join(notes) + "." if notes else ""))
-
-    def _show_row(self, position: int) -> None:
-        finger = self.state.processing.get(position)
-        rows = self.query(f"#finger-{position}")
-        if finger is not None and rows:
-            rows.first(FingerProgress).show(finger)

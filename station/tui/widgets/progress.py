@@ -67,7 +67,8 @@ class StageCell(Vertical):
 
 
 class FingerProgress(Horizontal):
-    """A finger's label and one :class:`StageCell` per stage of the runner."""
+    """A finger's label and one :class:`StageCell` per stage of the runner (a finger shown
+    before its cells were composed is drawn once they are, as a cell does)."""
 
     DEFAULT_CSS = """
     FingerProgress { height: 4; border-bottom: solid $primary-background; }
@@ -78,13 +79,19 @@ class FingerProgress(Horizontal):
         super().__init__(**kwargs)
         self.position = position
         self.infos = infos
+        self._shown: FingerState | None = None
 
     def compose(self) -> ComposeResult:
         yield Label(finger_label(self.position), classes="finger-name")
         for info in self.infos:
             yield StageCell(info, id=f"stage-{info.key}")
 
+    def on_mount(self) -> None:
+        if self._shown is not None:
+            self.show(self._shown)
+
     def show(self, finger: FingerState) -> None:
+        self._shown = finger
         for key, state, progress, message in finger.stages:
             cells = self.query(f"#stage-{key}")
             if cells:
