@@ -38,3 +38,23 @@ def test_unexpected_error_keeps_what_to_do():
     assert shown == ("ValueError: The frame has the wrong shape for this sensor; "
                      f"{advice}.")
     assert ErrorModal("t", _failure(RuntimeError(), advice)).text == f"RuntimeError; {advice}."
+
+
+def test_unreadable_results_are_shown_once_with_what_to_do():
+    """A finger's results that cannot be read become a report saying so (the results screen
+    then shows it instead of reading again, and notifying again, at every redraw)."""
+    from types import SimpleNamespace
+
+    from station.tui.app import StationApp
+
+    calls = []
+    app = SimpleNamespace(database=object(), stage_infos=(),       # no read_session: it fails
+                          call_from_thread=lambda f, *a, **k: calls.append((f, a, k)))
+    app.notify, app._report_read = "notify", "report_read"
+    StationApp._read_report.__wrapped__(app, 2, "session-1")
+    (notify, (text,), _), (read, (position, uid, report), _) = calls
+    assert notify == "notify" and text.startswith("Results of 02 right index cannot be read")
+    assert "Ctrl+R" in text
+    assert read == "report_read" and (position, uid) == (2, "session-1")
+    assert report.position == 2 and len(report.rows) == 1
+    assert report.rows[0].value == "-" and "Ctrl+R" in report.rows[0].note

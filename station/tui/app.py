@@ -347,21 +347,22 @@ class StationApp(App):
 
     @work(thread=True, group="report", exit_on_error=False)
     def _read_report(self, position: int, session_uid: str) -> None:
-        from station.tui.report import finger_report
+        from station.tui.report import FigureRow, FingerReport, finger_report
         try:
             report = finger_report(self.database, session_uid, position, self.stage_infos)
         except Exception as exc:   # a report that cannot be read must not stop the station
             log.exception("results of finger %d", position)
-            report = None
-            self.call_from_thread(self.notify, f"Results of {finger_label(position)} cannot be "
-                                  f"read: {exc}; Ctrl+R on the results screen reads them again",
+            # shown in place of the figures, and not read again at each redraw (each stage
+            # event would retry and notify again) until Ctrl+R or a stage's next result
+            why = f"cannot be read: {exc}; Ctrl+R on the results screen reads them again"
+            report = FingerReport(int(position), (FigureRow("results", "-", why),))
+            self.call_from_thread(self.notify, f"Results of {finger_label(position)} {why}",
                                   severity="error")
         self.call_from_thread(self._report_read, position, session_uid, report)
 
     def _report_read(self, position: int, session_uid: str, report) -> None:
         self._loading.discard(position)
-        if report is None or self.state.session is None or \
-                self.state.session.session_id != session_uid:
+        if self.state.session is None or self.state.session.session_id != session_uid:
             return
         self._redraw(self.state.set_report(position, report))
 
