@@ -26,8 +26,8 @@ from station import capture as notes
 from station.capture import CaptureController, ControllerBusyError, unfinished_sessions
 from station.pipeline import STAGE_ORDER, PipelineRunner, stage_infos
 from station.tui.config import TuiConfig
-from station.tui.messages import (ControllerNote, ExportDone, ReplayStep, ResumeOffer,
-                                  StageNote, StationOpened, StationProblem)
+from station.tui.messages import (ControllerNote, DevicesRefreshed, ExportDone, ReplayStep,
+                                  ResumeOffer, StageNote, StationOpened, StationProblem)
 from station.tui.screens.base import StationScreen
 from station.tui.screens.capture import CaptureScreen
 from station.tui.screens.help import HelpScreen
@@ -86,8 +86,6 @@ class StationApp(App):
             self.sessions_root = user_folder("data") / "sessions"
         self._stop = threading.Event()
         self._station_closed = False
-        self._opened = False
-        self._submitted: dict[int, int] = {}
         self._loading: set[int] = set()
         self.title = f"fpstation · {config.station_name}"
         # Textual replaces sys.stderr once it runs, and multiprocessing's resource tracker
@@ -141,9 +139,11 @@ class StationApp(App):
         phone_url = self.controller.phone_url
         url = ""
         try:
+            from sqlalchemy.engine import make_url
+
             from db.engine import connect
             self.database = connect(self.config.database, self.config.data_dir)
-            url = self.database.url if hasattr(self.database, "url") else str(self.config.database)
+            url = make_url(self.database.url).render_as_string(hide_password=True)
             self.runner = PipelineRunner(self.database, workers=self.config.workers,
                                          stages=self.stages)
             self.runner.subscribe(self._on_runner_thread)
@@ -151,7 +151,7 @@ class StationApp(App):
             problem = ("The database cannot be opened", str(exc))
         if self._station_closed:
             return
-        self.post_message(StationOpened(devices, phone_url, _redact(url)))
+        self.post_message(StationOpened(devices, phone_url, url))
         if problem:
             self.post_message(StationProblem(*problem))
         if "trigger" in devices:
@@ -233,9 +233,6 @@ class StationApp(App):
         changed |= self.state.set_phone_url(message.phone_url)
         changed |= self.state.set_database(message.database)
         self._redraw(changed)
-        if self._opened:              # a device refresh (every 2 s) sends the same message
-            return
-        self._opened = True
         self.set_interval(2.0, self.refresh_devices)
         if self.config.replay is not None:
             self._start_replay()
@@ -245,9 +242,9 @@ class StationApp(App):
         if event.state == WorkerState.ERROR:
             error = event.worker.error
             log.error("worker %s failed", event.worker.name, exc_info=error)
-            self._problem("Something went wrong inside the station",
-                          f"{type(error).__name__}: {error}; note what you did and tell the "
-                          "station's maintainer (the log has the details).")
+            self._problem("Something went wrong inside the station", _failure(
+                error, "note what you did and tell the station's maintainer (the log has the "
+                       "details)"))
 
     def on_station_problem(self, message: StationProblem) -> None:
         self._problem(message.title, message.text)
@@ -267,17 +264,19 @@ class StationApp(App):
             phone = self.controller.phone_url
         except FpstationError:
             return
-        self.post_message(StationOpened(statuses, phone, self.state.database))
+        self.post_message(DevicesRefreshed(statuses, phone))
+
+    def on_devices_refreshed(self, message: DevicesRefreshed) -> None:
+        self._redraw(self.state.set_devices(message.devices)
+                     | self.state.set_phone_url(message.phone_url))
 
     def on_controller_note(self, message: ControllerNote) -> None:
         note = message.note
         changed = self.state.apply(note)
         if isinstance(note, notes.FingerCaptured):
             self._submit(note.folder, note.position)
-        elif isinstance(note, notes.SessionStarted):
-            self._submitted.clear()
-            if note.resumed:
-                self._resubmit(note.folder)
+        elif isinstance(note, notes.SessionStarted) and note.resumed:
+            self._resubmit(note.folder)
         elif isinstance(note, notes.StepSkipped):
             self._replay_next()
         elif isinstance(note, notes.PedalPressed):
@@ -315,7 +314,6 @@ class StationApp(App):
                           "database setting and resume the session.")
             return
         job = self.runner.submit(folder, position)
-        self._submitted[int(position)] = job
         self._redraw(self.state.set_processing(position, job, self.runner.job_state(job)))
 
     def _resubmit(self, folder: Path) -> None:
@@ -327,7 +325,6 @@ class StationApp(App):
         changed = frozenset()
         for job in process_session(self.runner, folder):
             finger = self.runner.job_state(job)
-            self._submitted[finger.position] = job
             changed |= self.state.set_processing(finger.position, job, finger)
         self._redraw(changed)
 
@@ -350,20 +347,22 @@ class StationApp(App):
 
     @work(thread=True, group="report", exit_on_error=False)
     def _read_report(self, position: int, session_uid: str) -> None:
-        from station.tui.report import finger_report
+        from station.tui.report import FigureRow, FingerReport, finger_report
         try:
             report = finger_report(self.database, session_uid, position, self.stage_infos)
         except Exception as exc:   # a report that cannot be read must not stop the station
             log.exception("results of finger %d", position)
-            report = None
-            self.call_from_thread(self.notify, f"Results of {finger_label(position)} cannot be "
-                                  f"read: {exc}", severity="error")
+            # shown in place of the figures, and not read again at each redraw (each stage
+            # event would retry and notify again) until Ctrl+R or a stage's next result
+            why = f"cannot be read: {exc}; Ctrl+R on the results screen reads them again"
+            report = FingerReport(int(position), (FigureRow("results", "-", why),))
+            self.call_from_thread(self.notify, f"Results of {finger_label(position)} {why}",
+                                  severity="error")
         self.call_from_thread(self._report_read, position, session_uid, report)
 
     def _report_read(self, position: int, session_uid: str, report) -> None:
         self._loading.discard(position)
-        if report is None or self.state.session is None or \
-                self.state.session.session_id != session_uid:
+        if self.state.session is None or self.state.session.session_id != session_uid:
             return
         self._redraw(self.state.set_report(position, report))
 
@@ -416,6 +415,9 @@ class StationApp(App):
             self._problem("The station is not ready",
                           "The device configuration could not be read; fix it and start again.")
             return False
+        if any(w.group == "resume-session" and not w.is_finished for w in self.workers):
+            self.notify("A session is being resumed: its captures are being checked.")
+            return False
         return True
 
     def action_new_session(self) -> None:
@@ -463,8 +465,8 @@ class StationApp(App):
             record_consent(self.database, pseudonym, self.state.clock())
         except Exception as exc:
             log.exception("consent of %s", pseudonym)
-            self.post_message(StationProblem("The consent was not stored",
-                                             f"{exc}; note it on paper and tell the data manager."))
+            self.post_message(StationProblem("The consent was not stored", _failure(
+                exc, "note it on paper and tell the data manager")))
 
     def action_offer_resume(self) -> None:
         if not self._need_controller():
@@ -487,12 +489,19 @@ class StationApp(App):
             self.controller.operator = start.operator
         if self.state.session is not None:
             self._redraw(self.state.close_session())
+        self.resume_session(folder)
+
+    @work(thread=True, group="resume-session", exclusive=True, exit_on_error=False)
+    def resume_session(self, folder: Path) -> None:
+        """Resume ``folder`` (worker thread: every capture file is hashed again first, which
+        takes seconds for a long session); SessionStarted reaches the UI as a notification."""
         try:
             self.controller.resume_session(folder)
         except FpstationError as exc:
-            self._problem("The session cannot be resumed", str(exc))
+            self.post_message(StationProblem("The session cannot be resumed", str(exc)))
             return
-        self.action_show("capture")
+        if not self._station_closed:
+            self.call_from_thread(self.action_show, "capture")
 
     def action_finish_session(self) -> None:
         snap = self.state.protocol
@@ -543,7 +552,6 @@ class StationApp(App):
                 self._problem("The session cannot be closed", str(exc))
                 return
         self._redraw(self.state.close_session())
-        self._submitted.clear()
         self.action_new_session()
 
     def action_export(self) -> None:
@@ -620,7 +628,7 @@ class StationApp(App):
             error = str(exc)
         except Exception as exc:   # the capture thread must report, never die silently
             log.exception("capture")
-            error = f"{type(exc).__name__}: {exc}; the capture was not acknowledged, try again"
+            error = _failure(exc, "the capture was not acknowledged, try again")
         self.call_from_thread(self._capture_ended, outcome, error)
         if outcome is not None and outcome.acknowledged and self.config.preview != "none" \
                 and outcome.request.modality == CaptureModality.SCAN_3D and outcome.captures:
@@ -734,14 +742,12 @@ class StationApp(App):
             return
 
 
-def _redact(url: str) -> str:
-    """A database URL without its password."""
-    if "@" in url and "://" in url:
-        scheme, rest = url.split("://", 1)
-        cred, host = rest.rsplit("@", 1)
-        user = cred.split(":", 1)[0]
-        return f"{scheme}://{user}:***@{host}"
-    return url
+def _failure(exc: BaseException, advice: str) -> str:
+    """An unexpected exception and what to do, as one sentence: the error modal shows only a
+    message's first sentence, so the exception's text is cut to its own first one (else the
+    advice after it would never be shown)."""
+    text = " ".join(str(exc).split()).partition(". ")[0].rstrip(".")
+    return f"{type(exc).__name__}{': ' + text if text else ''}; {advice}"
 
 
 def make_app(config: TuiConfig) -> StationApp:
