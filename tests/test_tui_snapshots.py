@@ -280,15 +280,14 @@ def test_help_screen(snap_compare, here):
 
 
 def resumed(screen_key: str | None):
-    """run_before: accept the offer to resume, then show a screen."""
+    """run_before: accept the offer to resume, then show a screen; with no screen, the offer
+    itself, over the start screen once its devices are open."""
     async def run(pilot):
         app = pilot.app
         await wait_for(pilot, lambda: type(app.screen).__name__ == "ResumeModal"
                        and app.screen.query("#resume"), 120,
                        "the offer to resume")
         if screen_key is None:
-            # the offer stands over the start screen: its device table and events settle first
-            # (on CI the picture was once taken before they had)
             await open_station(pilot, app)
             await pilot.pause(0.3)
             return

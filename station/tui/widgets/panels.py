@@ -25,29 +25,49 @@ STEP_MARK = {"done": ("✔", "green"), "skipped": ("⤼", "yellow"), "pending": 
 class DeviceTable(DataTable):
     """Every configured device: role, state, identity, URL and the last problem."""
 
+    COLUMNS = ("role", "state", "device", "URL", "problem")
+    URL_WIDTH = 44                      # long device URLs would push "problem" off screen
+
     def on_mount(self) -> None:
         self.cursor_type = "row"
-        self.add_columns("role", "state", "device")
-        self.add_column("URL", width=44)    # long device URLs would push "problem" off screen
-        self.add_column("problem")
+        self._set_rows([])
 
     def show(self, state: StationState) -> None:
-        self.clear()
         if state.devices_opening and not state.devices:
-            self.add_row("…", Text("opening", "yellow"), "", "", "")
+            self._set_rows([("…", Text("opening", "yellow"), "", "", "")])
             return
         if not state.devices:
-            self.add_row("-", Text("none configured", "yellow"), "", "",
-                          "add [devices] to the station configuration")
+            self._set_rows([("-", Text("none configured", "yellow"), "", "",
+                             "add [devices] to the station configuration")])
             return
+        rows = []
         for role, dev in state.devices.items():
             # a ready device has no problem now (its history is in the device events)
             problem = dev.problem if dev.state != "ready" else ""
             if dev.attempts and dev.state != "ready":
                 problem = f"{problem} (attempt {dev.attempts})".strip()
-            self.add_row(ROLE_TITLES.get(role, role),
+            rows.append((ROLE_TITLES.get(role, role),
                          Text(dev.state, STATE_STYLE.get(dev.state, "")),
-                         dev.identity, dev.url, problem[:60], key=role)
+                         dev.identity, dev.url, problem[:60]))
+        self._set_rows(rows, keys=list(state.devices))
+
+    def _set_rows(self, rows: list[tuple], keys: list[str] | None = None) -> None:
+        """The rows, under columns as wide as their widest cell: the widths are set here rather
+        than measured by the table when idle, which a table under a modal screen may draw
+        before (its columns then showed cut, "3D s")."""
+        def cells(value) -> int:
+            return (value if isinstance(value, Text) else Text(str(value))).cell_len
+
+        # role and state as wide as their longest name, so they keep still as states change
+        least = (max(map(len, ROLE_TITLES.values())), max(map(len, STATE_STYLE)), 0, 0, 0)
+        widths = [max([len(label), least[i]] + [cells(row[i]) for row in rows])
+                  for i, label in enumerate(self.COLUMNS)]
+        widths[3] = self.URL_WIDTH
+        self.clear(columns=True)
+        for label, width in zip(self.COLUMNS, widths):
+            self.add_column(label, width=width)
+        for n, row in enumerate(rows):
+            self.add_row(*row, key=keys[n] if keys else None)
 
 
 class DeviceStrip(Static):
