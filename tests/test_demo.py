@@ -82,9 +82,9 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
         set(summary["stages"])
     # fpstation db verify and fpstation export on the demo's database
     db_url = summary["database"]
-    assert main(["db", "verify", "--db", db_url, "--data-dir", str(out / "data")]) == 0
+    assert main(["db", "verify", "--db", db_url]) == 0   # the URL alone finds its files
     capsys.readouterr()
-    assert main(["export", "--db", db_url, "--data-dir", str(out / "data"), "--out",
+    assert main(["export", "--db", db_url, "--out",
                  str(tmp_path / "export")]) == 0
     templates = sorted((tmp_path / "export").rglob("templates/*.fmr"))
     assert len(templates) >= 2 * 10 and len(templates) % 2 == 0   # ISO and ANSI of each image
@@ -165,7 +165,7 @@ def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results
     # 2. restarted: resumes the session, then killed while processing (one stage stored)
     proc = _start(out)
     _kill_when(proc, lambda: _ok_runs(out) >= 1)
-    database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
+    database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}")
     try:
         (offer,) = unfinished_sessions(out / "sessions", database)
     finally:
@@ -182,7 +182,7 @@ def test_demo_killed_during_capture_and_processing_resumes_with_the_same_results
     assert before.items() <= kept.items()          # every acknowledged capture, same bytes
     assert summary["session"] == str(session_dir) and summary["verify_ok"]
     assert _figures(summary) == _figures(reference[1])
-    database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}", data_dir=out / "data")
+    database = connect(f"sqlite:///{out / 'fpstation.sqlite3'}")
     try:
         assert verify(database).ok
         assert unfinished_sessions(out / "sessions", database) == []   # nothing left to offer

@@ -97,7 +97,9 @@ def run(args: argparse.Namespace) -> int:
         positions = [int(f.position) for f in earlier.fingers]
         captured = earlier.finished is not None
     url = args.db or f"sqlite:///{(out / 'fpstation.sqlite3').resolve()}"
-    database = connect(url, data_dir=None if args.db else out / "data")
+    # no data folder given: the database file keeps its files beside it (fpstation.sqlite3.data),
+    # so a later `fpstation export --db URL` (or db verify) finds them with the URL alone
+    database = connect(url)
     infos = stage_infos()
     available = [s for s in infos if s.available]
     progress = TerminalProgress(6 * len(positions), len(positions), len(infos),
