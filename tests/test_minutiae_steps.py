@@ -307,3 +307,31 @@ def test_fourier_gabor_equals_the_spatial_kernel(angle):
                          s=clean.shape)
     assert np.abs(resp[30:-30, 30:-30]).max() == pytest.approx(1.0, abs=0.1)
     assert abs(gabor_spectrum((64, 64), angle, 9.0, 3.2, 6.3)[0, 0]) < 1e-6
+
+
+
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays(bool, st.tuples(st.integers(1, 40), st.integers(1, 40))))
+def test_fill_mask_holes_is_scipys_binary_fill_holes(mask):
+    """segmentation.fill_mask_holes (one OpenCV flood fill) against the outside reference,
+    scipy.ndimage.binary_fill_holes: the same mask for any input, edges and 1-pixel images
+    included."""
+    from scipy import ndimage
+    from core.minutiae.segmentation import fill_mask_holes
+    assert np.array_equal(fill_mask_holes(mask), ndimage.binary_fill_holes(mask))
+
+
+def test_fill_mask_holes_fills_a_hole_and_keeps_a_bay_open_to_the_border():
+    from core.minutiae.segmentation import fill_mask_holes
+    ring = np.zeros((9, 9), bool)
+    ring[2:7, 2:7] = True
+    ring[4, 4] = False                          # a hole: filled
+    filled = fill_mask_holes(ring)
+    assert filled[4, 4] and filled.sum() == 25
+    bay = ring.copy()
+    bay[4, 4:] = False                          # the hole opened to the border: kept
+    assert not fill_mask_holes(bay)[4, 4] and fill_mask_holes(bay).sum() == 25 - 3

@@ -16,6 +16,7 @@ from scipy import ndimage
 from core.errors import ImageError
 from core.image import DEFAULT_PPI, MM_PER_INCH, FingerImage, ImageModality
 from core.minutiae.frequency import block_periods
+from core.minutiae.segmentation import fill_mask_holes
 
 #: Ridge period of human fingers (mm): used to set the scale when nothing better is known.
 TYPICAL_PERIOD_MM = 0.47
@@ -212,7 +213,7 @@ def _largest(mask: np.ndarray, touching: np.ndarray | None = None) -> np.ndarray
         return np.zeros(mask.shape, bool)
     weights = touching if touching is not None else mask
     sizes = ndimage.sum(weights, lab, index=np.arange(1, n + 1))
-    return ndimage.binary_fill_holes(lab == 1 + int(np.argmax(sizes)))
+    return fill_mask_holes(lab == 1 + int(np.argmax(sizes)))
 
 
 def segment_finger(rgb: np.ndarray, *, coarse_side: int = COARSE_SIDE,

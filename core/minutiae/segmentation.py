@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 
 def normalise(pixels: np.ndarray, ridges_dark: bool = True) -> np.ndarray:
@@ -52,6 +51,28 @@ def local_std(img: np.ndarray, block: int) -> np.ndarray:
     return np.sqrt(np.maximum(sq - mean * mean, 0.0))
 
 
+def fill_mask_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with its holes filled: background not 4-connected to the image border becomes
+    foreground (what ``scipy.ndimage.binary_fill_holes`` gives, by one OpenCV flood fill of the
+    background from a frame around the image instead of scipy's iterated dilation, which took
+    about 23 ms a call on a 500 ppi print).
+
+    Parameters
+    ----------
+    mask : (H, W) bool.
+
+    Returns
+    -------
+    (H, W) bool.
+    """
+    h, w = mask.shape
+    outside = np.ones((h + 2, w + 2), np.uint8)
+    outside[1:-1, 1:-1] = ~np.asarray(mask, bool)
+    # floodFill's own mask must be 2 px larger than the image; fill value 2 marks the outside
+    cv2.floodFill(outside, np.zeros((h + 4, w + 4), np.uint8), (0, 0), 2, flags=4)
+    return outside[1:-1, 1:-1] != 2
+
+
 def largest_component(mask: np.ndarray) -> np.ndarray:
     """The largest 8-connected component of a bool mask, with its holes filled.
 
@@ -67,7 +88,7 @@ def largest_component(mask: np.ndarray) -> np.ndarray:
     if n <= 1:
         return np.zeros(mask.shape, bool)
     best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return ndimage.binary_fill_holes(labels == best)
+    return fill_mask_holes(labels == best)
 
 
 def clean(mask: np.ndarray, block: int) -> np.ndarray:
