@@ -4,12 +4,12 @@ wrote; a property test checks that a resumed protocol always equals the live one
 from __future__ import annotations
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from core.capture import CaptureModality
 from core.session import StepStatus, read_session, verify_session
-from drivers.record import Recorder
+from drivers.record import Recorder, RecordingError
 from station.protocol import ISO_ORDER, Protocol, ProtocolError, StepKey
 
 from station_fakes import FakeContact, FakePhone, FakeScanner, writer
@@ -241,6 +241,7 @@ OPS = st.lists(st.sampled_from(["capture", "capture", "capture", "skip", "back",
 @settings(max_examples=25, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ops=OPS)
+@example(ops=["capture"] * 6 + ["back", "short-roll"])
 def test_a_resumed_protocol_always_equals_the_live_one(tmp_path_factory, ops):
     """Any sequence of captures, retakes, skips and moves: the manifest alone rebuilds the same
     steps, statuses, captures in use, reasons and attempts; the requests stay consistent."""
@@ -250,7 +251,16 @@ def test_a_resumed_protocol_always_equals_the_live_one(tmp_path_factory, ops):
         req = p.request()
         if op in ("capture", "short-roll") and req is not None:
             short = op == "short-roll" and req.modality == CaptureModality.CONTACT_FRAME
-            bench.capture(p, frames=4 if short else None)
+            in_use = p.snapshot().step(req.position, req.step).captures
+            if short and len(in_use) > 4:
+                # a shorter roll would leave frames of the recorded one in use: the tap refuses
+                # it and records nothing (found by this test on CI: capture x6, back, short-roll)
+                recorded = len(bench.recorder.recorded)
+                with pytest.raises(RecordingError, match="roll again with at least"):
+                    bench.capture(p, frames=4)
+                assert len(bench.recorder.recorded) == recorded
+            else:
+                bench.capture(p, frames=4 if short else None)
         elif op == "skip" and req is not None and \
                 p.status(req.position, req.step) != StepStatus.DONE:
             bench.skip(p, "property test")
