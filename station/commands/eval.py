@@ -11,6 +11,8 @@ import time
 import station.evaluation
 from core.finger import FingerKind
 
+HELP = "measure a pipeline stage and print its figures"
+
 
 def _stages() -> dict:
     stages = {}
@@ -32,9 +34,6 @@ def register(sub) -> None:
                         help="show the stages and exit")
     parser.add_argument("arguments", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     parser.set_defaults(func=_dispatch)
-
-
-HELP = "measure a pipeline stage and print its figures"
 
 
 class _StageHelp(argparse.Action):
