@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from rich.cells import cell_len
 from rich.table import Table
 from rich.text import Text
 from textual.widgets import DataTable, Static
@@ -55,19 +56,16 @@ class DeviceTable(DataTable):
         """The rows, under columns as wide as their widest cell: the widths are set here rather
         than measured by the table when idle, which a table under a modal screen may draw
         before (its columns then showed cut, "3D s")."""
-        def cells(value) -> int:
-            return (value if isinstance(value, Text) else Text(str(value))).cell_len
-
         # role and state as wide as their longest name, so they keep still as states change
         least = (max(map(len, ROLE_TITLES.values())), max(map(len, STATE_STYLE)), 0, 0, 0)
-        widths = [max([len(label), least[i]] + [cells(row[i]) for row in rows])
+        widths = [max([len(label), least[i]] + [cell_len(str(row[i])) for row in rows])
                   for i, label in enumerate(self.COLUMNS)]
         widths[3] = self.URL_WIDTH
         self.clear(columns=True)
         for label, width in zip(self.COLUMNS, widths):
             self.add_column(label, width=width)
-        for n, row in enumerate(rows):
-            self.add_row(*row, key=keys[n] if keys else None)
+        for row, key in zip(rows, keys or [None] * len(rows)):
+            self.add_row(*row, key=key)
 
 
 class DeviceStrip(Static):
