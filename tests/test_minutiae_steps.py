@@ -335,3 +335,66 @@ def test_fill_mask_holes_fills_a_hole_and_keeps_a_bay_open_to_the_border():
     bay = ring.copy()
     bay[4, 4:] = False                          # the hole opened to the border: kept
     assert not fill_mask_holes(bay)[4, 4] and fill_mask_holes(bay).sum() == 25 - 3
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays(bool, st.tuples(st.integers(1, 40), st.integers(1, 40))))
+def test_thin_is_opencvs_guo_hall_thinning(ridges):
+    """binarize.thin (a 3x3 filter and a table per sub-iteration) against the outside
+    reference, OpenCV's cv2.ximgproc.thinning with THINNING_GUOHALL: the same skeleton for any
+    input, border pixels and 1-pixel images included."""
+    import cv2
+    expected = cv2.ximgproc.thinning(ridges.astype(np.uint8) * 255,
+                                     thinningType=cv2.ximgproc.THINNING_GUOHALL) > 0
+    assert np.array_equal(thin(ridges), expected)
+
+
+def test_thin_equals_opencv_on_a_real_print():
+    import cv2
+    img = ridges((200, 180), 9.0, 0.4) + 0.6 * ridges((200, 180), 13.0, 1.3)
+    mask = np.zeros(img.shape, bool)
+    mask[10:190, 15:170] = True
+    r = binarize(gabor_enhance(img, np.full(img.shape, 0.4, np.float32), 9.0), mask)
+    expected = cv2.ximgproc.thinning(r.astype(np.uint8) * 255,
+                                     thinningType=cv2.ximgproc.THINNING_GUOHALL) > 0
+    assert r.sum() > 5000 and np.array_equal(thin(r), expected)
+
+
+@pytest.mark.parametrize("period", [4.0, 9.0, 20.0])
+def test_gabor_spectrum_is_finite_and_mirrors_across_the_x_axis(period):
+    """Wide envelopes and short periods do not overflow; the filter of ridge angle pi - a is
+    the filter of a with the vertical frequency negated (what gabor_enhance reuses)."""
+    from core.minutiae.enhance import gabor_spectrum
+    h, w = 90, 64
+    flip = (-np.arange(h)) % h
+    for a in (0.0, 0.3, 1.2, np.pi / 2):
+        g = gabor_spectrum((h, w), a, period, 1.0 * period, 1.5 * period)
+        assert np.isfinite(g).all() and g.max() <= 1.05
+        mirrored = gabor_spectrum((h, w), np.pi - a, period, 1.0 * period, 1.5 * period)
+        assert np.allclose(mirrored, g[flip], atol=1e-6)
+
+
+def test_gabor_enhance_interpolates_between_the_two_nearest_bins():
+    """Against a direct reference: every bin's filter computed on its own (no mirrored
+    spectra, no grouping of pixels), each pixel taking its two nearest bins linearly."""
+    import scipy.fft
+    from core.minutiae.enhance import gabor_spectrum
+    rng = np.random.default_rng(11)
+    img = rng.normal(size=(70, 83)).astype(np.float32)
+    theta = rng.uniform(0, np.pi, img.shape).astype(np.float32)
+    period, sa, sl, n = 8.0, 2.8, 5.6, 16
+    out = gabor_enhance(img, theta, period, n, sa, sl)
+    m = int(np.ceil(3 * sl))
+    import cv2
+    ph, pw = cv2.getOptimalDFTSize(70 + 2 * m), cv2.getOptimalDFTSize(83 + 2 * m)
+    padded = cv2.copyMakeBorder(img, m, ph - 70 - m, m, pw - 83 - m, cv2.BORDER_REFLECT)
+    spec = scipy.fft.rfft2(padded)
+    resp = np.stack([scipy.fft.irfft2(spec * gabor_spectrum((ph, pw), b * np.pi / n, period,
+                                                            sa, sl), s=(ph, pw))[m:m + 70, m:m + 83]
+                     for b in range(n)])
+    pos = theta / (np.pi / n)
+    lo = np.floor(pos).astype(int) % n
+    frac = pos - np.floor(pos)
+    yy, xx = np.mgrid[:70, :83]
+    expected = (1 - frac) * resp[lo, yy, xx] + frac * resp[(lo + 1) % n, yy, xx]
+    assert np.allclose(out, expected, atol=1e-4)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import scipy.fft
 
 
 def gabor_kernel(ridge_angle: float, period: float, sigma_across: float,
@@ -51,7 +52,7 @@ def gabor_spectrum(shape: tuple[int, int], ridge_angle: float, period: float,
 
     Returns
     -------
-    (H, W // 2 + 1) float32, the half spectrum numpy.fft.rfft2 works with (real: the kernel
+    (H, W // 2 + 1) float32, the half spectrum scipy.fft.rfft2 works with (real: the kernel
     is even).
     """
     h, w = shape
@@ -60,12 +61,22 @@ def gabor_spectrum(shape: tuple[int, int], ridge_angle: float, period: float,
     normal = ridge_angle + np.pi / 2
     c, s = np.float32(np.cos(normal)), np.float32(np.sin(normal))
     ku = fx * c + fy * s                              # frequency across the ridges
-    kv = -fx * s + fy * c                             # along the ridges
+    kv = fy * c - fx * s                              # along the ridges
     a = 2 * np.pi ** 2 * sigma_across ** 2
     b = 2 * np.pi ** 2 * sigma_along ** 2
     f0 = 1.0 / period
-    g = np.exp(np.float32(-a) * ku * ku - np.float32(b) * kv * kv)
-    g *= np.cosh(np.float32(2 * a * f0) * ku) - np.float32(1)
+    # E (cosh(x) - 1) as (exp(q + x) + exp(q - x)) / 2 - exp(q), q = log E, x = 2 a f0 k_u:
+    # three float32 exps cost less than one cosh, and q + x <= a f0^2 cannot overflow
+    q = ku * ku
+    q *= np.float32(-a)
+    kv *= kv
+    kv *= np.float32(b)
+    q -= kv
+    ku *= np.float32(2 * a * f0)
+    g = np.exp(q + ku)
+    g += np.exp(q - ku)
+    g *= np.float32(0.5)
+    g -= np.exp(q)
     peak = np.exp(-a * f0 * f0) * (np.cosh(2 * a * f0 * f0) - 1)   # value at k_u = f, k_v = 0
     g *= np.float32(1.0 / peak)
     return g
@@ -98,25 +109,34 @@ def gabor_enhance(img: np.ndarray, theta: np.ndarray, period: float, n_bins: int
     ph, pw = cv2.getOptimalDFTSize(h + 2 * m), cv2.getOptimalDFTSize(w + 2 * m)
     padded = cv2.copyMakeBorder(img.astype(np.float32), m, ph - h - m, m, pw - w - m,
                                 cv2.BORDER_REFLECT)
-    spectrum = np.fft.rfft2(padded)
+    spectrum = scipy.fft.rfft2(padded)
     step = np.pi / n_bins
     pos = (np.mod(theta, np.pi) / step).ravel()        # fractional bin index per pixel
-    lo = np.floor(pos).astype(np.intp) % n_bins
-    frac = (pos - np.floor(pos)).astype(np.float32)
+    floor = np.floor(pos)
+    lo = (floor.astype(np.intp) % n_bins).astype(np.uint8)   # uint8: a radix sort below
+    frac = (pos - floor).astype(np.float32)
     order = np.argsort(lo, kind="stable")               # pixels grouped by their lower bin
     bounds = np.searchsorted(lo[order], np.arange(n_bins + 1))
-    ys, xs = np.divmod(np.arange(h * w), w)
-    at = (ys + m) * pw + (xs + m)                       # flat index of each pixel in `padded`
-    out = np.zeros(h * w, np.float32)
+    w_lo = 1 - frac[order]                             # weights in that grouped order
+    w_hi = frac[order]
+    flip = (-np.arange(ph)) % ph                        # row of frequency -fy on the DFT grid
+    spectra: dict[int, np.ndarray] = {}
+    acc = np.zeros(h * w, np.float32)                   # the output, in grouped order
     for b in range(n_bins):                            # loop over bins, not pixels
-        lower = order[bounds[b]:bounds[b + 1]]                        # lo == b: weight 1 - frac
-        upper = order[bounds[(b - 1) % n_bins]:bounds[(b - 1) % n_bins + 1]]   # hi == b: frac
-        if lower.size == 0 and upper.size == 0:
+        lower = slice(bounds[b], bounds[b + 1])                       # lo == b: weight 1 - frac
+        upper = slice(bounds[(b - 1) % n_bins], bounds[(b - 1) % n_bins + 1])   # hi == b: frac
+        if lower.start == lower.stop and upper.start == upper.stop:
             continue
-        g = gabor_spectrum((ph, pw), b * step, period, s_across, s_along)
-        resp = np.fft.irfft2(spectrum * g, s=(ph, pw)).ravel()
-        out[lower] += (1 - frac[lower]) * resp[at[lower]]
-        out[upper] += frac[upper] * resp[at[upper]]
+        # bin n - b is bin b mirrored across the x axis (ridge angle pi - angle): fy -> -fy
+        mirror = (n_bins - b) % n_bins
+        g = spectra[mirror][flip] if mirror in spectra else \
+            gabor_spectrum((ph, pw), b * step, period, s_across, s_along)
+        spectra[b] = g
+        resp = scipy.fft.irfft2(spectrum * g, s=(ph, pw))[m:m + h, m:m + w].ravel()
+        acc[lower] += w_lo[lower] * resp[order[lower]]
+        acc[upper] += w_hi[upper] * resp[order[upper]]
+    out = np.empty(h * w, np.float32)
+    out[order] = acc
     return out.reshape(h, w)
 
 

@@ -8,6 +8,7 @@ DB2_B cross EER rose from 0 to 0.0067); on its 64 px blocks the 2D peak is the m
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft
 
 
 def block_periods(img: np.ndarray, mask: np.ndarray, block: int = 32, step: int = 16,
@@ -38,7 +39,7 @@ def block_periods(img: np.ndarray, mask: np.ndarray, block: int = 32, step: int 
     blocks = win[keep]                                            # (K, block, block)
     hann = np.hanning(block)
     blocks = (blocks - blocks.mean(axis=(1, 2), keepdims=True)) * np.outer(hann, hann)
-    power = np.abs(np.fft.rfft2(blocks)) ** 2                     # (K, block, block//2+1)
+    power = np.abs(scipy.fft.rfft2(blocks)) ** 2                     # (K, block, block//2+1)
     fy = np.fft.fftfreq(block)[:, None]
     fx = np.fft.rfftfreq(block)[None, :]
     radius = np.hypot(fx, fy) * block                             # cycles per block

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import scipy.fft
 
 
 def normalise(pixels: np.ndarray, ridges_dark: bool = True) -> np.ndarray:
@@ -159,7 +160,7 @@ def band_ratio(img: np.ndarray, period: float, sigma: float, lo: float = 0.6,
     fy = np.fft.fftfreq(h)[:, None]
     fx = np.fft.rfftfreq(w)[None, :]
     r = np.hypot(fx, fy) * period
-    band = np.fft.irfft2(np.fft.rfft2(x) * ((r >= lo) & (r <= hi)), s=(h, w)).astype(np.float32)
+    band = scipy.fft.irfft2(scipy.fft.rfft2(x) * ((r >= lo) & (r <= hi)), s=(h, w)).astype(np.float32)
     blur = lambda a: cv2.GaussianBlur(a, (0, 0), sigma)  # noqa: E731
     return blur(band * band) / np.maximum(blur(x * x), 1e-6)
 
