@@ -10,6 +10,22 @@ import numpy as np
 import scipy.fft
 
 
+def mod_pi(angle: np.ndarray) -> np.ndarray:
+    """``np.mod(angle, pi)``, the same values, without numpy's slow floor division.
+
+    Parameters
+    ----------
+    angle : float array (radians).
+
+    Returns
+    -------
+    Array of ``angle``'s dtype in [0, pi).
+    """
+    r = np.fmod(angle, np.pi)
+    r[r < 0] += np.pi
+    return r
+
+
 def gabor_kernel(ridge_angle: float, period: float, sigma_across: float,
                  sigma_along: float) -> np.ndarray:
     """Zero-mean even-symmetric Gabor kernel tuned to ridges along ``ridge_angle``.
@@ -111,7 +127,7 @@ def gabor_enhance(img: np.ndarray, theta: np.ndarray, period: float, n_bins: int
                                 cv2.BORDER_REFLECT)
     spectrum = scipy.fft.rfft2(padded)
     step = np.pi / n_bins
-    pos = (np.mod(theta, np.pi) / step).ravel()        # fractional bin index per pixel
+    pos = (mod_pi(theta) / step).ravel()               # fractional bin index per pixel
     floor = np.floor(pos)
     lo = (floor.astype(np.intp) % n_bins).astype(np.uint8)   # uint8: a radix sort below
     frac = (pos - floor).astype(np.float32)
