@@ -398,3 +398,17 @@ def test_gabor_enhance_interpolates_between_the_two_nearest_bins():
     yy, xx = np.mgrid[:70, :83]
     expected = (1 - frac) * resp[lo, yy, xx] + frac * resp[(lo + 1) % n, yy, xx]
     assert np.allclose(out, expected, atol=1e-4)
+
+
+@settings(max_examples=300, deadline=None)
+@given(arrays(bool, st.tuples(st.integers(1, 30), st.integers(1, 30))))
+def test_crossing_number_counts_transitions_around_each_pixel(skel):
+    """The table lookup against the definition: half the 0/1 changes going round the 8
+    neighbours (outside the image = background), 0 off the skeleton."""
+    from core.minutiae.detect import RING
+    h, w = skel.shape
+    pad = np.pad(skel, 1).astype(int)
+    ring = np.stack([pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in RING])
+    expected = np.abs(ring - np.roll(ring, -1, axis=0)).sum(axis=0) // 2 * skel
+    got = crossing_number(skel)
+    assert got.dtype == np.int8 and np.array_equal(got, expected)

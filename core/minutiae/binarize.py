@@ -8,6 +8,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from core.minutiae.detect import neighbour_code
+
 
 def binarize(enhanced: np.ndarray, mask: np.ndarray, min_area: int = 20) -> np.ndarray:
     """Ridge pixels of an enhanced image, without tiny blobs and tiny holes.
@@ -39,8 +41,9 @@ def _drop_small(binary: np.ndarray, min_area: int) -> np.ndarray:
 def _guo_hall_tables() -> tuple[np.ndarray, np.ndarray]:
     """Deletion tables of the two Guo-Hall sub-iterations, indexed by the 8-neighbour code.
 
-    The code has bit k set when neighbour p(k+2) is a ridge pixel: p2 north, then clockwise
-    p3 north-east ... p9 north-west (the names of Guo and Hall, and of OpenCV's thinning.cpp).
+    The code (:func:`core.minutiae.detect.neighbour_code`) has bit k set when neighbour
+    p(k+2) is a ridge pixel: p2 north, then clockwise p3 north-east ... p9 north-west (the
+    names of Guo and Hall, and of OpenCV's thinning.cpp).
     """
     code = np.arange(256)
     p2, p3, p4, p5, p6, p7, p8, p9 = [(code >> k) & 1 for k in range(8)]
@@ -55,8 +58,6 @@ def _guo_hall_tables() -> tuple[np.ndarray, np.ndarray]:
 
 
 _GUO_HALL = _guo_hall_tables()
-#: 3x3 weights that turn the neighbours into the code of :func:`_guo_hall_tables`.
-_CODE_WEIGHTS = np.array([[128, 1, 2], [64, 0, 4], [32, 16, 8]], np.float32)
 
 
 def thin(ridges: np.ndarray) -> np.ndarray:
@@ -80,7 +81,7 @@ def thin(ridges: np.ndarray) -> np.ndarray:
     inner = img[1:-1, 1:-1]                           # a view: deletions land in img
     sub, unchanged = 0, 0
     while unchanged < 2:                              # two quiet sub-iterations: converged
-        codes = cv2.filter2D(img, -1, _CODE_WEIGHTS, borderType=cv2.BORDER_CONSTANT)
+        codes = neighbour_code(img)
         delete = cv2.LUT(codes[1:-1, 1:-1], _GUO_HALL[sub % 2])
         delete &= inner
         if delete.any():

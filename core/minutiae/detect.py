@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 # the 8 neighbours in circular order (dy, dx), starting east and turning clockwise as displayed
@@ -30,8 +31,39 @@ def neighbour_stack(skel: np.ndarray) -> np.ndarray:
     return np.stack([pad[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in RING])
 
 
+#: 3x3 weights that code a pixel's 8 neighbours as one byte: bit 0 north, then clockwise
+#: (bit 1 north-east, bit 2 east ... bit 7 north-west).
+CODE_WEIGHTS = np.array([[128, 1, 2], [64, 0, 4], [32, 16, 8]], np.float32)
+
+
+def neighbour_code(binary: np.ndarray) -> np.ndarray:
+    """Every pixel's 8 neighbours as one byte (see :data:`CODE_WEIGHTS`), by one 3x3 filter.
+
+    Parameters
+    ----------
+    binary : (H, W) uint8 of 0 and 1.
+
+    Returns
+    -------
+    (H, W) uint8; pixels outside the image count as background.
+    """
+    return cv2.filter2D(binary, -1, CODE_WEIGHTS, borderType=cv2.BORDER_CONSTANT)
+
+
+def _crossing_table() -> np.ndarray:
+    code = np.arange(256)
+    bits = (code[:, None] >> np.arange(8)[None, :]) & 1          # neighbours in circular order
+    return (np.abs(bits - np.roll(bits, -1, axis=1)).sum(axis=1) // 2).astype(np.uint8)
+
+
+_CROSSING = _crossing_table()
+
+
 def crossing_number(skel: np.ndarray) -> np.ndarray:
     """Crossing number of every skeleton pixel (0 off the skeleton).
+
+    Half the 0/1 transitions around the pixel's neighbours, read from a table indexed by
+    :func:`neighbour_code`.
 
     Parameters
     ----------
@@ -41,9 +73,10 @@ def crossing_number(skel: np.ndarray) -> np.ndarray:
     -------
     (H, W) int8.
     """
-    nb = neighbour_stack(skel).astype(np.int8)
-    cn = np.abs(nb - np.roll(nb, -1, axis=0)).sum(axis=0) // 2
-    return np.where(skel, cn, 0).astype(np.int8)
+    s8 = skel.astype(np.uint8)
+    cn = cv2.LUT(neighbour_code(s8), _CROSSING)
+    cn *= s8
+    return cn.view(np.int8)
 
 
 @dataclass
@@ -60,18 +93,21 @@ class Candidates:
     kind: np.ndarray
 
 
-def detect(skel: np.ndarray, mask: np.ndarray | None = None) -> Candidates:
+def detect(skel: np.ndarray, mask: np.ndarray | None = None,
+           cn: np.ndarray | None = None) -> Candidates:
     """Endings (CN = 1) and bifurcations (CN = 3) of a skeleton, inside ``mask``.
 
     Parameters
     ----------
     skel : (H, W) bool skeleton; mask : optional (H, W) bool.
+    cn : its :func:`crossing_number`, when already computed.
 
     Returns
     -------
     Candidates.
     """
-    cn = crossing_number(skel)
+    if cn is None:
+        cn = crossing_number(skel)
     sel = (cn == 1) | (cn == 3)
     if mask is not None:
         sel &= mask

@@ -328,7 +328,7 @@ class FpstationExtractor(MinutiaeExtractor):
         t0 = time.perf_counter()
         cn = crossing_number(skel)
         dist = pp.border_distance(mask)
-        cand = detect(skel, dist >= 2)
+        cand = detect(skel, dist >= 2, cn)
         limit = p.max_candidates * mask.sum() / (1e5 * s * s)
         if len(cand.xy) > limit:
             return _empty(image, f"{len(cand.xy)} minutia candidates: far more ridge breaks than "
