@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns its exit status. Never ends in a traceback (but with
     ``FPSTATION_DEBUG=1`` for an unexpected error)."""
+    from core.memory import keep_freed_memory
+    keep_freed_memory()  # numpy's large temporaries: reuse freed memory (see core.memory)
     args_list = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in args_list if not a.startswith("-")), None)
     prefix = f"fpstation {command}" if command else "fpstation"

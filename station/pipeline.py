@@ -325,6 +325,8 @@ _CANCEL_SLOTS = 1024
 
 
 def _init_worker(events, cancel) -> None:
+    from core.memory import keep_freed_memory
+    keep_freed_memory()
     _WORKER["events"] = events
     _WORKER["cancel"] = cancel
     os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -39,17 +39,23 @@ def block_periods(img: np.ndarray, mask: np.ndarray, block: int = 32, step: int 
     blocks = win[keep]                                            # (K, block, block)
     hann = np.hanning(block)
     blocks = (blocks - blocks.mean(axis=(1, 2), keepdims=True)) * np.outer(hann, hann)
-    power = np.abs(scipy.fft.rfft2(blocks)) ** 2                     # (K, block, block//2+1)
+    spectra = scipy.fft.rfft2(blocks)                            # (K, block, block//2+1)
+    power = (spectra.real ** 2 + spectra.imag ** 2).reshape(len(blocks), -1)
     fy = np.fft.fftfreq(block)[:, None]
     fx = np.fft.rfftfreq(block)[None, :]
     radius = np.hypot(fx, fy) * block                             # cycles per block
     band = (radius >= block / max_period) & (radius <= block / min_period)
     r_bin = np.rint(radius).astype(int)
     nb = int(r_bin.max()) + 1
-    # radial power profile per block, vectorised with bincount over (block, radius) labels
-    labels = (np.arange(len(blocks))[:, None] * nb + r_bin[band][None, :]).ravel()
-    prof = np.bincount(labels, weights=power[:, band].ravel(),
-                       minlength=len(blocks) * nb).reshape(len(blocks), nb)
+    # radial power profile per block: the in-band frequencies grouped by radius, summed per
+    # group (reduceat), empty radii 0
+    freq = np.flatnonzero(band.ravel())
+    radii = r_bin.ravel()[freq]
+    order = np.argsort(radii, kind="stable")
+    freq, radii = freq[order], radii[order]
+    first = np.flatnonzero(np.r_[True, radii[1:] != radii[:-1]])
+    prof = np.zeros((len(blocks), nb))
+    prof[:, radii[first]] = np.add.reduceat(power[:, freq], first, axis=1)
     peak = np.argmax(prof, axis=1)
     # parabolic refinement of the peak radius
     p0 = prof[np.arange(len(blocks)), np.clip(peak - 1, 0, nb - 1)]

@@ -105,8 +105,10 @@ def run(args: argparse.Namespace) -> int:
     progress = TerminalProgress(6 * len(positions), len(positions), len(infos),
                                 quiet=args.quiet)
     timings: dict[str, float] = {}
+    from core.memory import keep_freed_memory
     sim_pool = ProcessPoolExecutor(1 if args.profile == "small" else 2,
-                                   mp_context=mp.get_context("spawn"))
+                                   mp_context=mp.get_context("spawn"),
+                                   initializer=keep_freed_memory)
     try:
         booth = PhantomBooth(args.seed, positions, args.profile, executor=sim_pool,
                              phone_spool=str((out / "phone-spool").resolve()))
