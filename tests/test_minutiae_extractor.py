@@ -189,10 +189,23 @@ def test_non_image_file_is_a_typed_error(tmp_path):
         read_image(bad, default_ppi=500)
 
 
-def test_pattern_with_too_many_breaks_is_not_a_fingerprint():
+def test_a_pattern_finer_than_ridges_is_not_a_fingerprint():
+    """A one-pixel checkerboard leaves the ridge filters only numerical noise: no minutiae,
+    said as such (before, the noise's random skeleton decided which rule refused it)."""
     y, x = np.mgrid[0:300, 0:300]
     checker = ((x + y) % 2 * 255).astype(np.uint8)
     r = get_extractor().extract(FingerImage(checker))
+    assert r.minutiae == [] and "no ridges at the ridge period" in r.reason
+
+
+@needs_data
+def test_far_more_candidates_than_a_finger_has_is_not_a_fingerprint():
+    from dataclasses import replace
+    from core.minutiae.extractor import CONTACT, FpstationExtractor
+
+    img = fvc("101_1")
+    assert FpstationExtractor().extract(img).minutiae
+    r = FpstationExtractor(replace(CONTACT, max_candidates=20)).extract(img)
     assert r.minutiae == [] and "candidates" in r.reason
 
 

@@ -70,6 +70,10 @@ class ExtractionParams:
     min_clarity : minutiae where the clarity is below this are dropped (-1: off).
     quality_from : "coherence" (quality 100 sqrt(coherence)) or "clarity" (100 x clarity),
         either times the border factor.
+    min_response : a mean Gabor response (absolute, over the foreground) below this means
+        there are no ridges at the ridge period (a pattern finer than ridges, or flat noise):
+        the image gets no minutiae instead of minutiae of numerical noise (0: off). A clean
+        unit ridge gives about 1; the weakest of 110 FVC prints sampled over the six sets 0.20.
     """
 
     ridges_dark: bool = True
@@ -108,6 +112,7 @@ class ExtractionParams:
     seg_clarity: float = 0.0
     min_clarity: float = -1.0
     quality_from: str = "coherence"
+    min_response: float = 0.0
 
 
 CONTACT = ExtractionParams()
@@ -116,8 +121,9 @@ CONTACTLESS = replace(CONTACT, use_image_mask=True, seg_threshold=0.2, min_coher
 
 # Contact prints also drop textured background by the ridge-band share (chosen on the six FVC
 # sets, docs/pipeline/minutiae.md). The two sets above keep seg_band 0: it cost recall on the
-# phantom's unwrapped scans (fpstation eval extract) and is not measured on contactless photos.
-CONTACT = replace(CONTACT, seg_band=0.4)
+# phantom's unwrapped scans (fpstation eval extract) and is not measured on contactless photos;
+# min_response is likewise measured on contact prints only (ten times below the weakest).
+CONTACT = replace(CONTACT, seg_band=0.4, min_response=0.02)
 
 PARAMS_BY_MODALITY: dict[ImageModality, ExtractionParams] = {
     ImageModality.CONTACT: CONTACT,
@@ -313,6 +319,10 @@ class FpstationExtractor(MinutiaeExtractor):
                                       sigma_across=p.gabor_across * period,
                                       sigma_along=p.gabor_along * period)
         t["enhance"] = time.perf_counter() - t0
+        if p.min_response > 0 and float(np.mean(np.abs(enhanced[mask]))) < p.min_response:
+            return _empty(image, "no ridges at the ridge period (a pattern finer than ridges, "
+                                 "or noise): not a fingerprint",
+                          mask=mask if self.keep_maps else None)
         clar = None
         if p.clarity_sigma > 0:
             t0 = time.perf_counter()
