@@ -50,6 +50,8 @@ FILE_COLUMNS = ("subject", "session", "finger", "finger_label", "item", "source"
 RESULT_COLUMNS = ("subject", "session", "finger", "finger_label", "stage", *RESULT_FIGURES,
                   *RESULT_DETAILS, "capture", "figures", "run_code_version", "run_status", "run_duration_s",
                   "run_error_message", "created_at")
+#: ppi between two resolutions an ISO/ANSI record can hold (it stores whole pixels per cm).
+_PPCM_STEP = 2.54
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
 _EXTENSIONS = {"image/png": ".png", "image/jpeg": ".jpg", "image/tiff": ".tif",
                "application/x-ply": ".ply", "application/json": ".json",
@@ -729,16 +731,20 @@ class _Exporter:
                                        encode_image(pixels500, "png", ppi=EXPORT_PPI),
                                        {**row, "item": "image", "format": "png"})
             if "iso" in self.opt.parts or "ansi" in self.opt.parts:
-                rec.update(self.templates(pixels500, scale, modality, stored_template, fdir, name,
-                                          row, impression, int(row.get("finger") or 0)))
+                rec.update(self.templates(pixels500, scale, ppi, modality, stored_template, fdir,
+                                          name, row, impression, int(row.get("finger") or 0)))
             out.append(rec)
         return out
 
-    def minutiae_for(self, pixels500, scale, modality, stored: Artifact | None,
+    def minutiae_for(self, pixels500, scale, source_ppi, modality, stored: Artifact | None,
                      name: str) -> tuple[list, str, int] | None:
         """The image's minutiae, where they come from and the finger quality (0-100): its
         stored template's, else the ``minutiae`` function's; None when the stored template is
-        damaged and left out, or when there is neither."""
+        damaged and left out, or when there is neither.
+
+        A stored template made at the image's own resolution is scaled as the image was
+        (``scale``): its record keeps whole pixels per cm (500 ppi reads back as 500.38), and
+        scaling by that rounded figure would move minutiae by up to a pixel."""
         if stored is not None and not stored.meta.get("page"):
             from core.templates import read_template
             raw = self.blob_bytes(stored.blob_sha256,
@@ -746,7 +752,9 @@ class _Exporter:
             if raw is None:
                 return None
             template = read_template(raw)
-            factor = EXPORT_PPI / template.x_ppi if template.x_ppi else scale
+            factor = scale
+            if template.x_ppi and abs(template.x_ppi - source_ppi) > _PPCM_STEP / 2 + 1e-6:
+                factor = EXPORT_PPI / template.x_ppi     # made at another resolution
             views = template.views[:1]
             minutiae = [Minutia(m.x * factor, m.y * factor, m.direction, m.type, m.quality)
                         for v in views for m in v.minutiae]
@@ -758,13 +766,13 @@ class _Exporter:
         self.summary.extracted += 1
         return list(minutiae), "extracted", int(quality)
 
-    def templates(self, pixels500, scale, modality, stored, fdir, name, row, impression,
-                  position) -> dict:
+    def templates(self, pixels500, scale, source_ppi, modality, stored, fdir, name, row,
+                  impression, position) -> dict:
         from core.templates import (TemplateFormat, fit_view, template_from_minutiae, write_ansi,
                                     write_iso)
         h, w = pixels500.shape
         try:
-            found = self.minutiae_for(pixels500, scale, modality, stored,
+            found = self.minutiae_for(pixels500, scale, source_ppi, modality, stored,
                                       f"{fdir}/templates/{name}")
         except FpstationError as exc:
             problem = f"{fdir}/{name}: no minutiae ({exc})"
