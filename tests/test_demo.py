@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from core.session import read_session
@@ -92,6 +93,67 @@ def test_demo_enrolls_through_the_emulators_and_leaves_a_sound_database(referenc
     assert len(list((tmp_path / "export").rglob("artifacts/*template-*.fmr"))) == \
         figures["templates"]
     assert all(len(read_template(p).views[0].minutiae) > 0 for p in templates)
+
+
+def test_demo_export_writes_the_stored_templates_of_every_image(reference):
+    """The extract stage stores a template of every image the export writes (contact frames,
+    unwrapped scans, pose-aware images, bridged photos), so the export extracts nothing; the
+    stored template of a pose-aware image has the minutiae that extracting the stored image
+    gives (what the export computed before the stage covered those images)."""
+    from sqlalchemy import select
+
+    from core.image import FingerImage, ImageModality
+    from core.io.image_io import read_image_pages
+    from core.templates import fit_view
+    from db.models import Artifact
+    from station.stages.extract import image_minutiae
+
+    out, summary = reference
+    assert summary["export_extracted"] == 0
+    manifest = json.loads((out / "export" / "manifest.json").read_text())
+    (finger,) = manifest["subjects"][0]["fingers"]
+    origins = {im["name"]: im.get("minutiae_origin") for im in finger["images"]}
+    pose_aware = [n for n in origins if "_pose-aware-frame-" in n]
+    registered = summary["results"][0]["stages"]["contact-registration"]
+    assert len(pose_aware) == sum(r["reason"] is None for r in registered) >= 4
+    assert sum("_frame-" in n and "pose-aware" not in n for n in origins) == 8
+    assert sum("_unwrapped-scan-" in n for n in origins) == 2
+    assert set(origins.values()) == {"stored"}
+    database = connect(summary["database"], create=False)
+    try:
+        with database.read_session() as s:
+            images = s.scalars(select(Artifact).where(Artifact.kind == "image",
+                                                      Artifact.subtype == "pose-aware-contact")
+                               ).all()
+            assert len(images) == len(pose_aware)
+            for image in images:
+                (template,) = s.scalars(select(Artifact).where(
+                    Artifact.kind == "template", Artifact.source_artifact_id == image.id)).all()
+                ((pixels, _ppi),) = read_image_pages(
+                    database.blobs.path(image.blob_sha256).read_bytes())
+                h, w = pixels.shape
+                expected, quality = image_minutiae(FingerImage(pixels, 500.0,
+                                                               ImageModality.OTHER))
+                expected = fit_view(expected, w, h)
+                # the export's ISO template of this image (written from the stored one)
+                exported = read_template((out / "export" / finger_path(finger, image)).read_bytes())
+                for record in (read_template(database.blobs.path(template.blob_sha256)
+                                             .read_bytes()), exported):
+                    (view,) = record.views
+                    assert view.finger_quality == quality
+                    assert [(round(m.x), round(m.y), m.type) for m in expected] == \
+                        [(m.x, m.y, m.type) for m in view.minutiae]
+                    turn = [abs((m.direction - e.direction + np.pi) % (2 * np.pi) - np.pi)
+                            for m, e in zip(view.minutiae, expected)]
+                    assert max(turn) < np.radians(1.5)      # the record's 256 directions
+    finally:
+        database.close()
+
+
+def finger_path(finger: dict, image) -> str:
+    """The export path of the ISO template of a stored image artifact."""
+    (entry,) = [im for im in finger["images"] if im.get("artifact") == image.id]
+    return entry["iso"]["path"]
 
 
 def test_demo_refuses_a_foreign_folder_and_a_finished_demo_without_force(reference, tmp_path,

@@ -87,15 +87,15 @@ def test_the_fixture_finger_is_processed_and_every_result_stored(session, databa
             PipelineRun.stage == "unwrap-generic").group_by(PipelineRun.stage)).all())
         assert kinds == {"unwrap-generic": 4}
         templates = s.scalar(select(func.count()).where(Artifact.kind == "template"))
-        # every unwrapped scan and bridged photo got a template (the images a stage offers
-        # through images(); a stage may store other images without offering them)
-        offered = set(s.scalars(select(Artifact.id).join(
-            PipelineRun, Artifact.pipeline_run_id == PipelineRun.id).where(
-            Artifact.kind == "image",
-            PipelineRun.stage.in_(("unwrap-generic", "contactless-registration")))))
+        # every image a stage stored got a template (unwrapped scans, pose-aware images of the
+        # registered contact frames, bridged photos: what each stage offers through images()),
+        # so the export writes stored templates only
+        offered = set(s.scalars(select(Artifact.id).where(Artifact.kind == "image")))
+        pose_aware = s.scalar(select(func.count()).where(
+            Result.stage == "contact-registration", Result.reason.is_(None)))
         sources = set(s.scalars(select(Artifact.source_artifact_id).where(
             Artifact.kind == "template", Artifact.source_artifact_id.is_not(None))))
-        assert len(offered) == 2 + bridged and offered <= sources
+        assert len(offered) == 2 + pose_aware + bridged and offered == sources
         images = len(sources)
         assert templates == 8 + images
         linked = s.scalar(select(func.count()).where(Artifact.kind == "template",

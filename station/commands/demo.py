@@ -193,6 +193,9 @@ def run(args: argparse.Namespace) -> int:
         "verify_ok": report.ok,
         "export": None if export_summary is None else str(out / "export"),
         "export_templates": None if export_summary is None else export_summary.templates,
+        # images the export found no stored template for (extracted at export time): 0 when
+        # the extract stage ran on every finger
+        "export_extracted": None if export_summary is None else export_summary.extracted,
         "seconds": timings,
         "cpu_seconds_main_process": time.process_time() - cpu0,
     }
@@ -204,7 +207,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"session   {folder} ({summary['captures']} captures, verified)")
         print(f"database  {url} (db verify: {'ok' if report.ok else 'PROBLEMS'})")
         if export_summary is not None:
-            print(f"export    {out / 'export'} ({export_summary.templates} templates)")
+            print(f"export    {out / 'export'} ({export_summary.templates} templates, "
+                  f"{export_summary.extracted} images extracted at export)")
         print()
         print(format_table(table))
         if unavailable:

@@ -67,6 +67,23 @@ class ContactResult:
     gallery: str
     frames: tuple[ContactFrameResult, ...]
 
+    def images(self) -> tuple:
+        """The pose-aware image of each registered frame, for the template stage: decoded from
+        the PNG that :func:`store` stores (what the export reads back), at the stored ppi."""
+        from core.image import FingerImage, ImageModality
+        from core.io.image_io import read_image_pages
+        from station.pipeline import StageImage
+
+        out = []
+        for fr in self.frames:
+            if fr.png is None:
+                continue
+            ((pixels, _ppi),) = read_image_pages(fr.png, name=f"the pose-aware image of "
+                                                 f"{fr.capture_id}")
+            image = FingerImage(pixels, PARAMETERS["ppi"], ImageModality.CONTACT)
+            out.append(StageImage(fr.artifact_name, image, artifact=fr.artifact_name))
+        return tuple(out)
+
 
 def _declined(reason: str) -> Exception:
     """The runner's StageDeclined when the runner is installed, else a PipelineError."""
@@ -79,7 +96,7 @@ def _declined(reason: str) -> Exception:
 
 def _gallery_cloud(inputs, upstream: dict):
     fused = upstream.get("fusion") if upstream else None
-    # FusionStageResult.cloud parses the fused PLY on every read: read it once
+    # FusionStageResult.cloud copies the parsed cloud on every read: read it once
     cloud = getattr(fused, "cloud", None) if fused is not None else None
     if cloud is not None:
         return cloud, "fused"

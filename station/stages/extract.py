@@ -1,6 +1,7 @@
 """Stage "extract": minutiae and ISO/IEC 19794-2 templates of every 2D image of the finger (the
-eight sampled contact frames, and what earlier stages rendered: unwrapped scans, registered
-photos), stored as template artifacts, with genuine scores between them.
+eight sampled contact frames, and what earlier stages rendered: unwrapped scans, pose-aware
+images of the contact frames, bridged photos), stored as template artifacts, with genuine
+scores between them.
 
 The export writes these stored templates (``db.export`` extracts nothing itself).
 """
@@ -17,6 +18,9 @@ TITLE = "extract and store templates"
 REQUIRES: tuple[str, ...] = ()
 #: Earlier stages whose images (``result.images()``) get templates too, when they ran.
 USES = ("unwrap", "fusion", "pose", "contact_registration", "contactless_registration")
+#: Stages whose images are not scored against the middle sampled frame (``image_vs_contact``):
+#: each pose-aware image is its own frame's registration, which that stage scores already.
+NOT_VERSUS_CONTACT = ("contact_registration",)
 PARAMETERS = {"extractor": "fpstation", "template": "iso-19794-2-2005"}
 TEMPLATE_SUBTYPE = "iso-19794-2"
 
@@ -38,7 +42,8 @@ class ExtractResult:
     templates: tuple[ExtractedTemplate, ...]
     #: Median genuine score of consecutive sampled contact frames (None with < 2 frames).
     contact_genuine_median: float | None
-    #: Each unwrapped/rendered image against the middle sampled frame: genuine score.
+    #: Each unwrapped/rendered image against the middle sampled frame: genuine score (not the
+    #: pose-aware images, see NOT_VERSUS_CONTACT).
     image_vs_contact: dict
 
 
@@ -88,10 +93,14 @@ def compute(inputs: FingerInputs, upstream: dict, progress) -> ExtractResult:
     images = [StageImage(f"frame-{ref.frame_index:03d}", img, capture=ref.id)
               for ref, img in zip(inputs.frames, inputs.load_frames())]
     n_frames = len(images)
+    versus_contact = []           # indices of the images scored against the middle frame
     for key in USES:
         result = upstream.get(key)
         if result is not None and hasattr(result, "images"):
-            images.extend(result.images())
+            offered = result.images()
+            if key not in NOT_VERSUS_CONTACT:
+                versus_contact.extend(range(len(images), len(images) + len(offered)))
+            images.extend(offered)
     if not images:
         raise StageDeclined("no template: no contact frame and no rendered image")
     extractor = _extractor()
@@ -107,7 +116,7 @@ def compute(inputs: FingerInputs, upstream: dict, progress) -> ExtractResult:
     middle = n_frames // 2
     versus = {}
     if n_frames:
-        for i in range(n_frames, len(images)):
+        for i in versus_contact:
             versus[templates[i].name] = round(float(match(
                 minutiae[i], minutiae[middle], templates[i].ppi, templates[middle].ppi,
                 correspondences=False).score), 6)
