@@ -93,6 +93,10 @@ class ExportOptions:
     group_readable: bool = False
     #: Replace an existing export at ``out`` (only an fpstation export, once the new one is done).
     replace: bool = False
+    #: Processes that run ``minutiae`` for images without a stored template (1: in this
+    #: process). More than one needs a picklable ``minutiae`` (a module-level function); the
+    #: export is the same bytes whatever the count.
+    workers: int = 1
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -350,6 +354,10 @@ class _Exporter:
         self._code_of: dict[int, str] = {}
         self._subject_left_out: list[dict] = []
         self._results = 0
+        self._pool = None
+        self._workers = max(1, int(options.workers))
+        #: Images of the current finger whose minutiae are being extracted, in export order.
+        self._pending: list[_Pending] = []
 
     # -- subject codes ---------------------------------------------------------------------
     def code_for(self, subject: Subject) -> str:
@@ -478,6 +486,8 @@ class _Exporter:
             raise
         finally:
             shutil.rmtree(work, ignore_errors=True)
+            if self._pool is not None:
+                self._pool.shutdown(cancel_futures=True)
         return self.summary
 
     def _subject_ids(self) -> list[int]:
@@ -629,8 +639,9 @@ class _Exporter:
                 for image in self.images_of(c.blob_sha256, pages, None, ImageModality.CONTACT,
                                             templates_by_capture.get(c.id), fdir, stem, crow,
                                             impression=0, what=what):
-                    entry["images"].append({**image, "session": uid, "capture": c.source_id,
-                                            "sample_index": c.sample_index})
+                    # the entry itself: templates extracted meanwhile are added to it later
+                    image.update(session=uid, capture=c.source_id, sample_index=c.sample_index)
+                    entry["images"].append(image)
             if c.modality == "scan-3d" and "ply" in self.opt.parts:
                 rec = self.cloud(c.blob_sha256, c.size, c.media_type, f"{fdir}/clouds/{stem}.ply",
                                  {**crow, "item": "cloud"}, what)
@@ -668,13 +679,15 @@ class _Exporter:
                 for image in self.images_of(art.blob_sha256, None, art.ppi, modality,
                                             templates_by_artifact.get(art.id), fdir, stem, arow,
                                             impression=0, what=what):
-                    entry["images"].append({**image, "artifact": art.id})
+                    image["artifact"] = art.id
+                    entry["images"].append(image)
             elif art.kind == "cloud" and "ply" in self.opt.parts:
                 blob = s.get(Blob, art.blob_sha256)
                 cloud = self.cloud(art.blob_sha256, blob.size, art.media_type,
                                    f"{fdir}/clouds/{stem}.ply", {**arow, "item": "cloud"}, what)
                 if cloud is not None:
                     entry["clouds"].append({**cloud, "artifact": art.id})
+        self.finish_extractions(pos)
         results = s.scalars(select(Result).where(Result.finger_id == finger.id)
                             .options(selectinload(Result.pipeline_run))
                             .order_by(Result.id)).all()
@@ -731,72 +744,126 @@ class _Exporter:
                                        encode_image(pixels500, "png", ppi=EXPORT_PPI),
                                        {**row, "item": "image", "format": "png"})
             if "iso" in self.opt.parts or "ansi" in self.opt.parts:
-                rec.update(self.templates(pixels500, scale, ppi, modality, stored_template, fdir,
-                                          name, row, impression, int(row.get("finger") or 0)))
+                self.templates(rec, pixels500, scale, ppi, modality, stored_template, fdir, name,
+                               row, impression, int(row.get("finger") or 0))
             out.append(rec)
         return out
 
-    def minutiae_for(self, pixels500, scale, source_ppi, modality, stored: Artifact | None,
-                     name: str) -> tuple[list, str, int] | None:
-        """The image's minutiae, where they come from and the finger quality (0-100): its
-        stored template's, else the ``minutiae`` function's; None when the stored template is
-        damaged and left out, or when there is neither.
+    def stored_minutiae(self, scale, source_ppi, stored: Artifact,
+                        name: str) -> tuple[list, str, int] | None:
+        """The image's minutiae from its stored template, "stored" and the template's finger
+        quality (0-100); None when the stored template is damaged and left out.
 
         A stored template made at the image's own resolution is scaled as the image was
         (``scale``): its record keeps whole pixels per cm (500 ppi reads back as 500.38), and
         scaling by that rounded figure would move minutiae by up to a pixel."""
-        if stored is not None and not stored.meta.get("page"):
-            from core.templates import read_template
-            raw = self.blob_bytes(stored.blob_sha256,
-                                  f"template artifact {stored.id} {stored.name!r}", name)
-            if raw is None:
-                return None
-            template = read_template(raw)
-            factor = scale
-            if template.x_ppi and abs(template.x_ppi - source_ppi) > _PPCM_STEP / 2 + 1e-6:
-                factor = EXPORT_PPI / template.x_ppi     # made at another resolution
-            views = template.views[:1]
-            minutiae = [Minutia(m.x * factor, m.y * factor, m.direction, m.type, m.quality)
-                        for v in views for m in v.minutiae]
-            return minutiae, "stored", (views[0].finger_quality if views else 0)
-        if self.opt.minutiae is None:
-            self.summary.without_template += 1
+        from core.templates import read_template
+        raw = self.blob_bytes(stored.blob_sha256,
+                              f"template artifact {stored.id} {stored.name!r}", name)
+        if raw is None:
             return None
-        minutiae, quality = self.opt.minutiae(FingerImage(pixels500, EXPORT_PPI, modality))
-        self.summary.extracted += 1
-        return list(minutiae), "extracted", int(quality)
+        template = read_template(raw)
+        factor = scale
+        if template.x_ppi and abs(template.x_ppi - source_ppi) > _PPCM_STEP / 2 + 1e-6:
+            factor = EXPORT_PPI / template.x_ppi     # made at another resolution
+        views = template.views[:1]
+        minutiae = [Minutia(m.x * factor, m.y * factor, m.direction, m.type, m.quality)
+                    for v in views for m in v.minutiae]
+        return minutiae, "stored", (views[0].finger_quality if views else 0)
 
-    def templates(self, pixels500, scale, source_ppi, modality, stored, fdir, name, row,
-                  impression, position) -> dict:
+    def templates(self, rec: dict, pixels500, scale, source_ppi, modality, stored, fdir, name,
+                  row, impression, position) -> None:
+        """Add the image's templates to ``rec`` (its manifest entry): from its stored template,
+        else from the ``minutiae`` function (written by :meth:`finish_extractions`, at the end
+        of the finger, so that the extraction can run in other processes meanwhile)."""
+        h, w = pixels500.shape
+        where = _TemplateSpot(rec, w, h, fdir, name, row, impression, position)
+        if stored is None or stored.meta.get("page"):
+            if self.opt.minutiae is None:
+                self.summary.without_template += 1
+                return
+            self._pending.append(_Pending(where, self.extraction(pixels500, modality)))
+            return
+        try:
+            found = self.stored_minutiae(scale, source_ppi, stored, f"{fdir}/templates/{name}")
+        except FpstationError as exc:
+            self.no_minutiae(where, str(exc))
+            return
+        if found is not None:
+            self.write_templates(where, *found)
+
+    def extraction(self, pixels500, modality) -> Callable[[], tuple[list, int]]:
+        """A function giving the image's (minutiae, finger quality): computed by the pool when
+        there is one (started now), else here when called."""
+        image = FingerImage(pixels500, EXPORT_PPI, modality)
+        pool = self.pool()
+        if pool is None:
+            fn = self.opt.minutiae
+            return lambda: _minutiae_and_quality(fn(image))
+        future = pool.submit(_extract_minutiae, self.opt.minutiae, image)
+
+        def result() -> tuple[list, int]:
+            error, value = future.result()
+            if error is not None:
+                raise FpstationError(error)
+            return value
+        return result
+
+    def pool(self):
+        """The extraction processes (started on first use), or None to extract here."""
+        if self._pool is None and self._workers > 1:
+            import pickle
+            try:
+                pickle.dumps(self.opt.minutiae)
+            except (pickle.PicklingError, AttributeError, TypeError):
+                self._workers = 1             # a lambda or a local function: extract here
+                return None
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+            self._pool = ProcessPoolExecutor(self._workers, mp_context=mp.get_context("spawn"))
+        return self._pool
+
+    def finish_extractions(self, finger: FingerPosition) -> None:
+        """Write the templates of the finger's images whose minutiae were being extracted."""
+        pending, self._pending = self._pending, []
+        if not pending:
+            return
+        self.say(f"finger {finger.label}: minutiae of {len(pending)} image(s) without a stored "
+                 f"template ({self._workers} process{'es' if self._workers > 1 else ''})")
+        for item in pending:
+            try:
+                minutiae, quality = item.result()
+            except FpstationError as exc:
+                self.no_minutiae(item.where, str(exc))
+                continue
+            self.summary.extracted += 1
+            self.write_templates(item.where, minutiae, "extracted", quality)
+
+    def no_minutiae(self, where: "_TemplateSpot", error: str) -> None:
+        self.summary.problems.append(f"{where.fdir}/{where.name}: no minutiae ({error})")
+        where.rec["minutiae_error"] = error
+
+    def write_templates(self, where: "_TemplateSpot", minutiae: list, origin: str,
+                        quality: int) -> None:
         from core.templates import (TemplateFormat, fit_view, template_from_minutiae, write_ansi,
                                     write_iso)
-        h, w = pixels500.shape
-        try:
-            found = self.minutiae_for(pixels500, scale, source_ppi, modality, stored,
-                                      f"{fdir}/templates/{name}")
-        except FpstationError as exc:
-            problem = f"{fdir}/{name}: no minutiae ({exc})"
-            self.summary.problems.append(problem)
-            return {"minutiae_error": str(exc)}
-        if found is None:
-            return {}
-        minutiae, origin, quality = found
+        w, h = where.width, where.height
         minutiae = fit_view(minutiae, w, h)
-        out: dict[str, Any] = {"minutiae": len(minutiae), "minutiae_origin": origin,
-                               "finger_quality": quality}
+        rec = where.rec
+        rec.update({"minutiae": len(minutiae), "minutiae_origin": origin,
+                    "finger_quality": quality})
         for part, fmt, writer in (("iso", TemplateFormat.ISO_19794_2_2005, write_iso),
                                   ("ansi", TemplateFormat.ANSI_378_2004, write_ansi)):
             if part not in self.opt.parts:
                 continue
             template = template_from_minutiae(minutiae, width=w, height=h, ppi=EXPORT_PPI,
-                                              finger_position=position,
-                                              impression_type=impression, finger_quality=quality,
-                                              format=fmt)
-            out[part] = self.emit(f"{fdir}/templates/{name}.{part}.fmr", writer(template),
-                                  {**row, "item": f"template-{part}", "format": part,
-                                   "minutiae": len(minutiae)})
+                                              finger_position=where.position,
+                                              impression_type=where.impression,
+                                              finger_quality=quality, format=fmt)
+            rec[part] = self.emit(f"{where.fdir}/templates/{where.name}.{part}.fmr",
+                                  writer(template), {**where.row, "item": f"template-{part}",
+                                                     "format": part, "minutiae": len(minutiae)})
             self.summary.templates += 1
-        return out
 
     def cloud(self, sha: str, size: int, media: str, name: str, row: dict,
               what: str) -> dict | None:
@@ -809,6 +876,41 @@ class _Exporter:
             return None
         cloud = parse_point_cloud(data, ext, name=sha)
         return self.emit(name, ply_bytes(cloud), {**row, "format": "ply"})
+
+
+@dataclass(frozen=True)
+class _TemplateSpot:
+    """Where an image's templates go: its manifest entry, 500 ppi size, names, CSV row."""
+
+    rec: dict
+    width: int
+    height: int
+    fdir: str
+    name: str
+    row: dict
+    impression: int
+    position: int
+
+
+@dataclass(frozen=True)
+class _Pending:
+    where: _TemplateSpot
+    result: Callable[[], tuple[list, int]]
+
+
+def _minutiae_and_quality(found) -> tuple[list, int]:
+    minutiae, quality = found
+    return list(minutiae), int(quality)
+
+
+def _extract_minutiae(minutiae, image: FingerImage) -> tuple[str | None, tuple | None]:
+    """(None, (minutiae, quality)) or (the error's message, None): in an extraction process
+    (the project's errors are sent back as text, so that an error that does not pickle
+    reaches the export all the same)."""
+    try:
+        return None, _minutiae_and_quality(minutiae(image))
+    except FpstationError as exc:
+        return str(exc), None
 
 
 def export(database: Database, options: ExportOptions,

@@ -336,6 +336,42 @@ def test_the_export_extracts_nothing_itself(database, tmp_path):
     assert len(list((tmp_path / "out").rglob("images/*.png"))) == 8
 
 
+def _no_minutiae(image):
+    """A minutiae function that fails on the 1000 ppi unwrapped image (as 100 px wide at 500)."""
+    from core.errors import InputError
+    if image.shape[1] == 100:
+        raise InputError("the image is too small for minutiae")
+    return image_minutiae(image)
+
+
+def test_extraction_in_processes_gives_the_same_export(database, tmp_path):
+    """Images without a stored template are extracted in ``workers`` processes: the export is
+    the same bytes as with one, the stored template still used, and an extraction error
+    reported for its image as it is without processes."""
+    info = _populate(database, tmp_path)
+    one = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "one"))
+    messages = []
+    two = export(database, ExportOptions(minutiae=image_minutiae, out=tmp_path / "two",
+                                         workers=2), progress=messages.append)
+    assert _tree(tmp_path / "one") == _tree(tmp_path / "two")
+    assert (two.extracted, two.templates, two.files) == (one.extracted, one.templates, one.files)
+    assert one.extracted > 8 and not one.problems
+    assert any("without a stored template (2 processes)" in m for m in messages)
+    # a minutiae function that is not picklable: extracted here, same export
+    local = export(database, ExportOptions(minutiae=lambda im: image_minutiae(im),
+                                           out=tmp_path / "lambda", workers=2))
+    assert _tree(tmp_path / "lambda") == _tree(tmp_path / "one") and local.extracted == one.extracted
+    failing = [export(database, ExportOptions(minutiae=_no_minutiae, out=tmp_path / f"f{n}",
+                                              workers=n)) for n in (1, 2)]
+    assert failing[0].problems == failing[1].problems and len(failing[0].problems) == 1
+    assert "too small for minutiae" in failing[0].problems[0]
+    assert _tree(tmp_path / "f1") == _tree(tmp_path / "f2")
+    manifest = json.loads((tmp_path / "f2" / "manifest.json").read_text())
+    (unwrapped,) = [i for s in manifest["subjects"] for f in s["fingers"] for i in f["images"]
+                    if i.get("artifact") == info["unwrapped"]]
+    assert "too small" in unwrapped["minutiae_error"] and "iso" not in unwrapped
+
+
 def test_a_view_keeps_the_minutiae_on_the_image_and_of_more_than_255_the_best():
     """core.templates.fit_view: the one rule of the export and the extract stage."""
     from core.minutia import Minutia

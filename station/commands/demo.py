@@ -171,8 +171,8 @@ def run(args: argparse.Namespace) -> int:
             if target.exists():
                 shutil.rmtree(target)
             from station.stages.extract import image_minutiae
-            export_summary = export(database, ExportOptions(out=target,
-                                                            minutiae=image_minutiae))
+            export_summary = export(database, ExportOptions(
+                out=target, minutiae=image_minutiae, workers=args.workers or os.cpu_count() or 2))
             timings["export"] = time.perf_counter() - t
         results = session_results(database, sid)
     finally:

@@ -5,6 +5,7 @@ Streaming and reproducible; ``--anonymize`` replaces pseudonyms by codes and dro
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from station.commands.db import add_database_arguments
@@ -37,6 +38,9 @@ def register(sub) -> None:
     parser.add_argument("--group-readable", action="store_true",
                         help="let the owner's group read the export (folders 0750, files 0640); "
                              "by default it is private to you (0700, 0600)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes that extract the minutiae of images without a stored "
+                             "template (default: the CPU count; the export is the same)")
     add_database_arguments(parser)
     parser.add_argument("-q", "--quiet", action="store_true",
                         help="print only warnings and errors (no progress, no summary)")
@@ -59,7 +63,8 @@ def _run(args: argparse.Namespace) -> int:
     options = ExportOptions(out=args.out, subjects=subjects, parts=parts, anonymize=args.anonymize,
                             anonymize_key=args.anonymize_key, zip=args.zip,
                             skip_damaged=args.skip_damaged, group_readable=args.group_readable,
-                            replace=args.force, minutiae=image_minutiae)
+                            replace=args.force, minutiae=image_minutiae,
+                            workers=args.workers or os.cpu_count() or 1)
 
     def say(msg: str) -> None:
         if not args.quiet:
