@@ -415,10 +415,41 @@ def frame_quality(grey: np.ndarray, ppi: float = 500.0, *, clarity: bool = True,
     if clarity:
         out["ridge_clarity"] = round(ridge_clarity(grey, mask, ppi=ppi), 5)
         if nfiq:
-            q = nfiq2(grey)
+            q = nfiq2(around_contact(grey, mask, NFIQ2_MARGIN_PX))
             if q is not None:
                 out["nfiq2"] = float(q)
     return out
+
+
+#: NFIQ 2 reads the print's bounding box with this margin (one of its 32 px blocks), not the
+#: whole platen: the blank platen cost it seven-eighths of its time (1.07 s against 0.14 s
+#: for a 374 x 388 FVC print on a 640 x 640 frame) and moved its score (66 against 62, the
+#: print's own score, which the crop gives back).
+NFIQ2_MARGIN_PX = 32
+
+
+def around_contact(grey: np.ndarray, mask: np.ndarray, margin: int) -> np.ndarray:
+    """``grey`` cut to the bounding box of ``mask`` plus ``margin`` pixels (within the image);
+    the whole image when the mask is empty.
+
+    Parameters
+    ----------
+    grey : (H, W) image; mask : (H', W') bool contact mask on the same field of view (a
+        coarser grid is scaled up); margin : pixels.
+
+    Returns
+    -------
+    A view of ``grey``.
+    """
+    ys, xs = np.nonzero(mask)
+    if ys.size == 0:
+        return grey
+    fy, fx = grey.shape[0] / mask.shape[0], grey.shape[1] / mask.shape[1]
+    y0 = max(0, int(ys.min() * fy) - margin)
+    y1 = min(grey.shape[0], int(np.ceil((ys.max() + 1) * fy)) + margin)
+    x0 = max(0, int(xs.min() * fx) - margin)
+    x1 = min(grey.shape[1], int(np.ceil((xs.max() + 1) * fx)) + margin)
+    return grey[y0:y1, x0:x1]
 
 
 #: A frame "has contact" from this area on (about a fifth of an index finger's plain print).
