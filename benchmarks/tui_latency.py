@@ -147,6 +147,22 @@ def figures(samples: list[tuple[float, float]]) -> dict:
             "ui_cpu_p99_ms": float(np.percentile(cpu, 99)), "per_key": per_key}
 
 
+def _profiler(args, phase: str):
+    """A running cProfile profiler when ``--profile-out`` asks for ``phase``, else None."""
+    if not args.profile_out or args.profile_phase != phase:
+        return None
+    import cProfile
+    profiler = cProfile.Profile()
+    profiler.enable()
+    return profiler
+
+
+def _dump(profiler, args) -> None:
+    if profiler is not None:
+        profiler.disable()
+        profiler.dump_stats(args.profile_out)
+
+
 async def run(args, tmp: Path) -> dict:
     from station.booth import PhantomBooth, simulate_content
     from station.capture import CaptureTimeouts
@@ -174,23 +190,19 @@ async def run(args, tmp: Path) -> dict:
             await pilot.pause(0.05)
         clock = FrameClock(app)
         cpu0 = time.process_time()
-        profiler = None
-        if args.profile_out:
-            import cProfile
-            profiler = cProfile.Profile()
-            profiler.enable()
+        profiler = _profiler(args, "idle")
         idle = await measure(app, clock, args.idle, args.gap_ms, busy=False)
-        if profiler is not None:
-            profiler.disable()
-            profiler.dump_stats(args.profile_out)
+        _dump(profiler, args)
         cpu_idle = time.process_time() - cpu0
         await capture_finger(app, booth)
 
         async def more():
             return await capture_finger(app, booth)
         cpu0 = time.process_time()
+        profiler = _profiler(args, "busy")
         busy = await measure(app, clock, args.presses, args.gap_ms, busy=True,
                              capture_more=more)
+        _dump(profiler, args)
         cpu_busy = time.process_time() - cpu0
         await pilot.press("ctrl+q")
         if app.state.processing_active():      # quit asks first while processing runs
@@ -223,8 +235,10 @@ def main() -> int:
                         help="operator's pause between keys, uniform in MIN,MAX ms")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--profile-out", metavar="FILE", default=None,
-                        help="cProfile statistics of the idle phase (all threads' calls made "
-                             "on the UI thread) to FILE")
+                        help="cProfile statistics of one phase (--profile-phase) to FILE: the "
+                             "calls made on the UI's thread (the event loop's)")
+    parser.add_argument("--profile-phase", choices=("idle", "busy"), default="idle",
+                        help="the phase --profile-out profiles (default idle)")
     args = parser.parse_args()
     args.gap_ms = tuple(float(v) for v in args.gap_ms.split(","))
     with tempfile.TemporaryDirectory(prefix="tui-latency-") as tmp:
