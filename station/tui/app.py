@@ -214,6 +214,10 @@ class StationApp(App):
     def _redraw(self, changed: frozenset[str]) -> None:
         if not changed or self._station_closed:
             return
+        if changed & {"processing", "session"}:
+            queue = self.get_screen("processing")
+            if queue.is_mounted and queue is not self.screen:
+                queue.sync_rows(self.state)     # F4 then shows them without building them
         for screen in reversed(self.screen_stack):
             if isinstance(screen, StationScreen):
                 if screen.is_mounted:

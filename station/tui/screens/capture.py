@@ -17,6 +17,7 @@ from station.tui.state import StationState, finger_label
 from station.tui.widgets.panels import (DeviceStrip, FingerOverview, PhoneLink, QualityPanel,
                                         StepList)
 from station.tui.widgets.preview import Preview
+from station.tui.widgets.redraw import set_display, update_static
 
 __all__ = ["CaptureScreen", "PHASE_TEXT"]
 
@@ -117,14 +118,14 @@ class CaptureScreen(StationScreen):
             self.query_one(StepList).show(snap, position)
             self.query_one(FingerOverview).show(snap)
             if shown is not None:
-                self.query_one("#instruction-operator", Static).update(shown.instruction.operator)
-                self.query_one("#instruction-subject", Static).update(shown.instruction.subject)
+                self.put("#instruction-operator", shown.instruction.operator)
+                self.put("#instruction-subject", shown.instruction.subject)
             else:
                 done = snap is not None and snap.complete
-                self.query_one("#instruction-operator", Static).update(
+                self.put("#instruction-operator",
                     "Every step is captured or skipped: open the summary (F6) to finish the "
                     "session." if done else "Start or resume a session first.")
-                self.query_one("#instruction-subject", Static).update("")
+                self.put("#instruction-subject", "")
         if changed & {"capture", "protocol"}:
             self._status(state)
             last = cap if cap.phase == "acknowledged" else None
@@ -143,20 +144,20 @@ class CaptureScreen(StationScreen):
         if changed & {"devices"}:
             self.query_one(DeviceStrip).show(state)
         if changed & {"processing", "session"}:
-            self.query_one("#processing-line", Static).update(processing_line(state))
+            self.put("#processing-line", processing_line(state))
         if changed & {"phone", "capture", "protocol"}:
             phone = self.query_one(PhoneLink)
             wants = state.wants_phone()
-            phone.display = wants
+            set_display(phone, wants)
             if wants:
                 phone.show(state.phone_url)
             rejections = self.query_one("#rejections", Static)
             if wants and state.rejections:
                 r = state.rejections[0]
-                rejections.update(Text(f"Last upload refused ({r.status} {r.reason}): "
-                                       f"{r.message}"))
+                update_static(rejections, Text(f"Last upload refused ({r.status} {r.reason}): "
+                                               f"{r.message}"))
             else:
-                rejections.update("")
+                update_static(rejections, "")
 
     def _head(self, state: StationState, shown) -> None:
         snap = state.protocol
@@ -176,7 +177,7 @@ class CaptureScreen(StationScreen):
                         + (f", {snap.skipped} skipped" if snap.skipped else ""))
             if state.session.resumed:
                 text.append("  (resumed)", "dim")
-        self.query_one("#capture-head", Static).update(text)
+        self.put("#capture-head", text)
 
     def _status(self, state: StationState) -> None:
         cap = state.capture
@@ -194,9 +195,9 @@ class CaptureScreen(StationScreen):
             text.append("  The quality check asks for a retake: press r.", "bold red")
         if cap.message:
             text.append(f"\n{cap.message}")
-        self.query_one("#capture-status", Static).update(text)
+        self.put("#capture-status", text)
         bar = self.query_one("#transfer", ProgressBar)
-        bar.display = cap.busy or cap.phase == "acknowledged"
+        set_display(bar, cap.busy or cap.phase == "acknowledged")
         if cap.busy:
             bar.update(total=None)
         elif cap.phase == "acknowledged":

@@ -30,6 +30,19 @@ class ProcessingScreen(StationScreen):
     ProcessingScreen #stage-notes { padding: 0 1; color: $text-muted; height: auto; }
     """
 
+    def sync_rows(self, state: StationState) -> dict[int, FingerProgress]:
+        """A row for every submitted finger (mounted as the finger is submitted, also while
+        the screen is away, so that switching here does not build them), none for others."""
+        queue = self.query_one("#queue", VerticalScroll)
+        rows = {row.position: row for row in queue.children if isinstance(row, FingerProgress)}
+        for position in sorted(set(rows) - set(state.processing)):
+            rows.pop(position).remove()
+        for position in sorted(set(state.processing) - set(rows)):
+            rows[position] = FingerProgress(position, self.app.stage_infos,
+                                            id=f"finger-{position}")
+            queue.mount(rows[position])
+        return rows
+
     def compose(self) -> ComposeResult:
         yield Header()
         yield Static(id="processing-head")
@@ -40,20 +53,8 @@ class ProcessingScreen(StationScreen):
     def render_state(self, state: StationState, changed: frozenset[str]) -> None:
         if not changed & {"processing", "session"}:
             return
-        infos = self.app.stage_infos
-        queue = self.query_one("#queue", VerticalScroll)
-        rows = {row.position: row for row in queue.query(FingerProgress)}
-        for position in sorted(state.processing):
-            if position not in rows:
-                row = FingerProgress(position, infos, id=f"finger-{position}")
-                queue.mount(row)
-                rows[position] = row
-        for position, row in rows.items():
-            finger = state.processing.get(position)
-            if finger is None:
-                row.remove()
-            else:
-                row.show(finger)
+        for position, row in self.sync_rows(state).items():
+            row.show(state.processing[position])
         active = state.processing_active()
         head = Text()
         if not state.processing:
@@ -64,7 +65,6 @@ class ProcessingScreen(StationScreen):
             head.append(f"{len(active)} processing" if active else "all finished",
                         "cyan" if active else "green")
             head.append(f"   ·   {self.app.worker_processes} worker process(es)")
-        self.query_one("#processing-head", Static).update(head)
-        notes = [f"{i.name}: {i.note}" for i in infos if not i.available]
-        self.query_one("#stage-notes", Static).update(
-            Text("Stages " + "; ".join(notes) + "." if notes else ""))
+        self.put("#processing-head", head)
+        notes = [f"{i.name}: {i.note}" for i in self.app.stage_infos if not i.available]
+        self.put("#stage-notes", Text("Stages " + "; ".join(notes) + "." if notes else ""))

@@ -15,6 +15,7 @@ from station.tui.screens.base import StationScreen
 from station.tui.widgets.keybar import KeyBar
 from station.tui.state import StationState, finger_label
 from station.tui.widgets.preview import Preview
+from station.tui.widgets.redraw import set_display, update_built
 
 __all__ = ["ResultsScreen"]
 
@@ -77,10 +78,10 @@ class ResultsScreen(StationScreen):
                 fingers.replace_option_prompt(str(p), prompt)
         position = self.selected
         if position is None:
-            self.query_one("#results-title", Label).update("No session open.")
-            self.query_one("#results-table", Static).update("")
+            self.put("#results-title", "No session open.")
+            self.put("#results-table", "")
             for i in range(PREVIEWS):
-                self.query_one(f"#result-image-{i}", Preview).display = False
+                set_display(self.query_one(f"#result-image-{i}", Preview), False)
             return
         report = state.reports.get(position)
         if report is None:
@@ -101,25 +102,29 @@ class ResultsScreen(StationScreen):
             title.append("   not processed yet (it is, once its six steps are finished)", "dim")
         elif not finger.finished:
             title.append("   processing…", "cyan")
-        self.query_one("#results-title", Label).update(title)
+        self.put("#results-title", title)
         if report is None:
-            self.query_one("#results-table", Static).update(Text("reading the results…", "dim"))
+            self.put("#results-table", Text("reading the results…", "dim"))
             images = ()
         else:
-            table = Table(box=None, padding=(0, 2), header_style="bold")
-            table.add_column("figure")
-            table.add_column("value", justify="right")
-            table.add_column("")
-            for row in report.rows:
-                table.add_row(row.label, row.value,
-                              Text(row.note, "dim" if row.value != "-" else "yellow"))
-            self.query_one("#results-table", Static).update(table)
+            update_built(self.query_one("#results-table", Static), tuple(report.rows),
+                         lambda: _figures_table(report.rows))
             images = report.images
         for i in range(PREVIEWS):
             slot = self.query_one(f"#result-image-{i}", Preview)
-            slot.display = i < len(images) or (i == 0 and report is not None)
+            set_display(slot, i < len(images) or (i == 0 and report is not None))
             if i < len(images):
                 name, array = images[i]
                 slot.show(array, name)
             elif i == 0 and report is not None:
                 slot.show(None, "no stored image yet")
+
+
+def _figures_table(rows) -> Table:
+    table = Table(box=None, padding=(0, 2), header_style="bold")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_column("")
+    for row in rows:
+        table.add_row(row.label, row.value, Text(row.note, "dim" if row.value != "-" else "yellow"))
+    return table

@@ -79,4 +79,4 @@ class StartScreen(StationScreen):
             text.append(f"   configuration: {cfg.config_source or 'given by the caller'}\n")
             text.append(f"sessions: {self.app.sessions_root}\n")
             text.append(f"database: {state.database or 'connecting…'}")
-            self.query_one("#station-info", Static).update(text)
+            self.put("#station-info", text)

@@ -80,7 +80,7 @@ class SubjectScreen(StationScreen):
         yield KeyBar()
 
     def on_screen_resume(self) -> None:
-        super().on_screen_resume()
+        # StationScreen's handler redraws too (Textual calls the handler of every class)
         self.query_one("#pseudonym", Input).focus()
 
     def reset(self) -> None:

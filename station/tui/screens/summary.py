@@ -13,6 +13,7 @@ from textual.widgets import Button, Header, Static
 from station.protocol import STEP_NAMES
 from station.tui.screens.base import StationScreen
 from station.tui.widgets.keybar import KeyBar
+from station.tui.widgets.redraw import update_built
 from station.tui.state import StationState, finger_label
 
 __all__ = ["SummaryScreen"]
@@ -60,8 +61,8 @@ class SummaryScreen(StationScreen):
         head = Text()
         if snap is None or session is None:
             head.append("No session open.", "dim")
-            self.query_one("#summary-head", Static).update(head)
-            self.query_one("#summary-table", Static).update("")
+            self.put("#summary-head", head)
+            self.put("#summary-table", "")
             return
         head.append(f"Subject {snap.subject}", "bold")
         head.append(f"   session {session.session_id}\n")
@@ -72,47 +73,58 @@ class SummaryScreen(StationScreen):
         elif snap.complete:
             head.append("   ·   every step captured or skipped: finish the session (f)", "cyan")
         head.append(f"\nfolder {session.folder}", "dim")
-        self.query_one("#summary-head", Static).update(head)
+        self.put("#summary-head", head)
 
-        table = Table(header_style="bold", padding=(0, 1), expand=False)
-        table.add_column("finger")
-        for step in STEP_NAMES:
-            table.add_column(step)
-        table.add_column("processing")
+        rows: list[tuple] = []
         skips: list[tuple[int, str, str]] = []
         for p in snap.fingers:
             cells = []
             for view in snap.finger_steps(p):
                 if view.status.value == "skipped":
-                    cells.append(Text("skipped", "yellow"))
+                    cells.append(("skipped", "yellow"))
                     skips.append((p, view.step, view.reason or "no reason recorded"))
                     continue
                 if view.status.value == "pending":
-                    cells.append(Text("pending", "dim"))
+                    cells.append(("pending", "dim"))
                     continue
                 report = state.quality.get(view.key)
                 verdict = getattr(report, "verdict", None)
-                text = Text("done", "green")
-                if verdict == "retake":
-                    text = Text("done, retake?", "bold red")
-                if view.attempts > 1:
-                    text.append(f" ×{view.attempts}", "")
-                cells.append(text)
+                cell = ("done, retake?", "bold red") if verdict == "retake" else ("done", "green")
+                cells.append(cell + ((f" ×{view.attempts}",) if view.attempts > 1 else ()))
             finger = state.processing.get(p)
             if finger is None:
-                proc = Text("not submitted", "dim")
+                proc = ("not submitted", "dim")
             else:
                 good = sum(s in ("done", "stored") for _k, s, _p, _m in finger.stages)
                 avail = sum(s != "not-available" for _k, s, _p, _m in finger.stages)
-                proc = Text(f"{good}/{avail} stages" + ("" if finger.finished else " …"),
-                            "green" if finger.finished else "cyan")
-            table.add_row(finger_label(p), *cells, proc)
-        if skips:
-            reasons = Text("Skipped:", "bold")
-            for p, step, reason in skips:
-                reasons.append(f"\n  {finger_label(p)} {step}: ")
-                reasons.append(reason, "yellow")
-            self.query_one("#summary-table", Static).update(Group(table, reasons))
-        else:
-            self.query_one("#summary-table", Static).update(table)
-        self.query_one("#summary-export", Static).update(Text(state.export_text or ""))
+                proc = (f"{good}/{avail} stages" + ("" if finger.finished else " …"),
+                        "green" if finger.finished else "cyan")
+            rows.append((finger_label(p), tuple(cells), proc))
+        update_built(self.query_one("#summary-table", Static), (tuple(rows), tuple(skips)),
+                     lambda: _steps_table(rows, skips))
+        self.put("#summary-export", Text(state.export_text or ""))
+
+
+def _steps_table(rows, skips):
+    """The summary's table: a finger per row, its steps' status and its processing; the skip
+    reasons below. ``rows``: (finger, ((text, style[, attempts]), ...), (text, style))."""
+    table = Table(header_style="bold", padding=(0, 1), expand=False)
+    table.add_column("finger")
+    for step in STEP_NAMES:
+        table.add_column(step)
+    table.add_column("processing")
+    for label, cells, proc in rows:
+        texts = []
+        for cell in cells:
+            text = Text(cell[0], cell[1])
+            if len(cell) > 2:
+                text.append(cell[2], "")
+            texts.append(text)
+        table.add_row(label, *texts, Text(*proc))
+    if not skips:
+        return table
+    reasons = Text("Skipped:", "bold")
+    for p, step, reason in skips:
+        reasons.append(f"\n  {finger_label(p)} {step}: ")
+        reasons.append(reason, "yellow")
+    return Group(table, reasons)

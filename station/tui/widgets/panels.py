@@ -11,6 +11,7 @@ from rich.text import Text
 from textual.widgets import DataTable, Static
 
 from station.protocol import ProtocolSnapshot
+from station.tui.widgets.redraw import update_built, update_static
 from station.tui.state import StationState, finger_label
 
 __all__ = ["DeviceTable", "DeviceStrip", "DeviceEvents", "StepList", "FingerOverview",
@@ -57,6 +58,10 @@ class DeviceTable(DataTable):
         than measured by the table when idle, which a table under a modal screen may draw
         before (its columns then showed cut, "3D s")."""
         # role and state as wide as their longest name, so they keep still as states change
+        shown = (tuple(tuple(str(c) for c in row) for row in rows), tuple(keys or ()))
+        if shown == getattr(self, "_rows_shown", None):
+            return                      # the same rows: not cleared and measured again
+        self._rows_shown = shown
         least = (max(map(len, ROLE_TITLES.values())), max(map(len, STATE_STYLE)), 0, 0, 0)
         widths = [max([len(label), least[i]] + [cell_len(str(row[i])) for row in rows])
                   for i, label in enumerate(self.COLUMNS)]
@@ -81,7 +86,7 @@ class DeviceStrip(Static):
                 text.append("   ")
             text.append(f"{ROLE_TITLES.get(role, role)} ")
             text.append(f"● {dev.state}", STATE_STYLE.get(dev.state, ""))
-        self.update(text)
+        update_static(self, text)
 
 
 class DeviceEvents(Static):
@@ -89,7 +94,7 @@ class DeviceEvents(Static):
 
     def show(self, state: StationState, limit: int = 6) -> None:
         if not state.device_events:
-            self.update(Text("no device lost or restored yet", "dim"))
+            update_static(self, Text("no device lost or restored yet", "dim"))
             return
         text = Text()
         for ev in list(state.device_events)[:limit]:
@@ -100,7 +105,7 @@ class DeviceEvents(Static):
             text.append(ev.event, style)
             if ev.reason and ev.reason != ev.event:
                 text.append(f": {ev.reason}"[:90], "dim")
-        self.update(text)
+        update_static(self, text)
 
 
 class StepList(Static):
@@ -108,7 +113,7 @@ class StepList(Static):
 
     def show(self, snap: ProtocolSnapshot | None, position: int | None) -> None:
         if snap is None or position is None:
-            self.update("")
+            update_static(self, "")
             return
         cursor = snap.cursor
         text = Text(finger_label(position), "bold")
@@ -122,7 +127,7 @@ class StepList(Static):
                 text.append(f" ×{view.attempts}")
             if view.reason:
                 text.append(f"\n   {view.reason}", "yellow")
-        self.update(text)
+        update_static(self, text)
 
 
 def _stack(*renderables):
@@ -137,20 +142,27 @@ class FingerOverview(Static):
 
     def show(self, snap: ProtocolSnapshot | None) -> None:
         if snap is None:
-            self.update("")
+            update_static(self, "")
             return
-        table = Table.grid(padding=(0, 1))
-        table.add_column()
-        table.add_column(justify="right")
         cur = snap.cursor.position if snap.cursor is not None else None
+        rows = []
         for p in snap.fingers:
             steps = snap.finger_steps(p)
             done = sum(s.status.value == "done" for s in steps)
             skipped = sum(s.status.value == "skipped" for s in steps)
-            style = "bold cyan" if p == cur else ("green" if done + skipped == len(steps) else "")
-            figures = f"{done}/{len(steps)}" + (f" {skipped} skipped" if skipped else "")
+            rows.append((p, done, skipped, len(steps)))
+        update_built(self, (tuple(rows), cur), lambda: self._table(rows, cur))
+
+    @staticmethod
+    def _table(rows, cur) -> Table:
+        table = Table.grid(padding=(0, 1))
+        table.add_column()
+        table.add_column(justify="right")
+        for p, done, skipped, total in rows:
+            style = "bold cyan" if p == cur else ("green" if done + skipped == total else "")
+            figures = f"{done}/{total}" + (f" {skipped} skipped" if skipped else "")
             table.add_row(Text(finger_label(p), style), Text(figures, style))
-        self.update(table)
+        return table
 
 
 class QualityPanel(Static):
@@ -158,8 +170,12 @@ class QualityPanel(Static):
 
     def show(self, report, step: str | None = None) -> None:
         if report is None:
-            self.update(Text("no capture judged yet", "dim"))
+            update_static(self, Text("no capture judged yet", "dim"))
             return
+        update_built(self, (report, step), lambda: self._verdict(report, step))
+
+    @staticmethod
+    def _verdict(report, step: str | None):
         verdict = getattr(report, "verdict", "?")
         head = Text()
         head.append(f"{step}: " if step else "")
@@ -177,7 +193,7 @@ class QualityPanel(Static):
             table.add_row(check.figure, value + unit, f"{op} {check.threshold:g}{unit}",
                           Text("✔", "green") if check.passed else Text("✘", "bold red"))
         reasons = Text("\n".join(getattr(report, "reasons", ())), "red")
-        self.update(_stack(head, table, reasons) if reasons else _stack(head, table))
+        return _stack(head, table, reasons) if reasons else _stack(head, table)
 
 
 @lru_cache(maxsize=8)
@@ -191,7 +207,7 @@ class PhoneLink(Static):
 
     def show(self, url: str | None, *, qr: bool = True) -> None:
         if not url:
-            self.update(Text("phone endpoint not open", "dim"))
+            update_static(self, Text("phone endpoint not open", "dim"))
             return
         text = Text()
         text.append("Phone upload page: ", "bold")
@@ -201,4 +217,4 @@ class PhoneLink(Static):
             text.append("\n" + code.rstrip("\n"))
         elif qr:
             text.append("\n(install the qrcode package for a QR code)", "dim")
-        self.update(text)
+        update_static(self, text)

@@ -9,6 +9,8 @@ from textual.app import ComposeResult
 from textual.containers import Vertical
 from textual.widgets import Label
 
+from station.tui.widgets.redraw import update_static
+
 __all__ = ["Preview", "image_class", "scan_depth_preview"]
 
 
@@ -92,7 +94,7 @@ class Preview(Vertical):
     def show(self, array: Any, caption: str = "") -> None:
         """Draw ``array`` ((H, W) uint8; None clears) and set the caption."""
         if array is self._shown:
-            self.query_one(".preview-caption", Label).update(caption or "")
+            update_static(self.query_one(".preview-caption", Label), caption or "")
             return
         self._shown = array
         images = self.query(".preview-image")
@@ -102,4 +104,4 @@ class Preview(Vertical):
         if array is not None and self.kind == "none":
             text = (text + " " if text else "") + f"({array.shape[1]}x{array.shape[0]} px, " \
                 "previews are off)"
-        self.query_one(".preview-caption", Label).update(text)
+        update_static(self.query_one(".preview-caption", Label), text)

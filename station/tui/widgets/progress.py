@@ -9,6 +9,7 @@ from textual.widgets import Label, ProgressBar
 
 from station.pipeline import FingerState, StageInfo, StageState
 from station.tui.state import finger_label
+from station.tui.widgets.redraw import update_static
 
 __all__ = ["FingerProgress", "STAGE_STATE_STYLE"]
 
@@ -39,27 +40,36 @@ class StageCell(Vertical):
         super().__init__(**kwargs)
         self.info = info
         self._shown: tuple | None = None
+        self._drawn: tuple | None = None
+        self._label: Label | None = None
+        self._bar: ProgressBar | None = None
 
     def compose(self) -> ComposeResult:
         yield Label(self.info.name, classes="stage-name")
-        yield Label("", classes="stage-state")
-        yield ProgressBar(total=1.0, show_eta=False, show_percentage=False)
+        self._label = Label("", classes="stage-state")
+        self._bar = ProgressBar(total=1.0, show_eta=False, show_percentage=False)
+        yield self._label
+        yield self._bar
 
     def on_mount(self) -> None:
         if self._shown is not None:        # shown before its label and bar were composed
             self.show(*self._shown)
 
     def show(self, state: str, progress: float, message: str) -> None:
-        self._shown = (state, progress, message)
-        if not self.query(".stage-state"):
+        shown = (state, progress, message)
+        if shown == self._drawn:
+            return                          # unchanged: nothing laid out or painted again
+        self._shown = shown
+        if self._label is None:
             return                          # not composed yet: on_mount shows it
+        self._drawn = shown
         word = STATE_TEXT.get(state, state)
         text = Text(word, STAGE_STATE_STYLE.get(state, ""))
         if message and state not in (StageState.STORED,):
             text.append((" " if word else "") + message,
                         "dim" if word else STAGE_STATE_STYLE.get(state, ""))
-        self.query_one(".stage-state", Label).update(text)
-        bar = self.query_one(ProgressBar)
+        update_static(self._label, text)
+        bar = self._bar
         done = 1.0 if state in StageState.GOOD else (0.0 if state == StageState.QUEUED
                                                        else float(progress or 0.0))
         bar.update(progress=min(1.0, max(0.0, done)))
@@ -80,11 +90,13 @@ class FingerProgress(Horizontal):
         self.position = position
         self.infos = infos
         self._shown: FingerState | None = None
+        self._cells: dict[str, StageCell] = {}
 
     def compose(self) -> ComposeResult:
         yield Label(finger_label(self.position), classes="finger-name")
         for info in self.infos:
-            yield StageCell(info, id=f"stage-{info.key}")
+            self._cells[info.key] = StageCell(info, id=f"stage-{info.key}")
+            yield self._cells[info.key]
 
     def on_mount(self) -> None:
         if self._shown is not None:
@@ -93,6 +105,6 @@ class FingerProgress(Horizontal):
     def show(self, finger: FingerState) -> None:
         self._shown = finger
         for key, state, progress, message in finger.stages:
-            cells = self.query(f"#stage-{key}")
-            if cells:
-                cells.first(StageCell).show(state, progress, message)
+            cell = self._cells.get(key)
+            if cell is not None:
+                cell.show(state, progress, message)
