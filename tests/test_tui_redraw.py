@@ -1,9 +1,11 @@
 """What keeps the station's UI thread light: widgets updated only when their content changes,
 rich tables laid out once per width, screens not restyled when they come back unless their
-styles' inputs changed (benchmarks/tui_latency.py)."""
+styles' inputs changed, full garbage collections kept short (benchmarks/tui_latency.py)."""
 from __future__ import annotations
 
 import asyncio
+import gc
+import weakref
 
 from rich.console import Console
 from rich.table import Table
@@ -11,6 +13,7 @@ from rich.text import Text
 from textual.app import App
 from textual.widgets import Static
 
+from station.tui import collector
 from station.tui.screens.base import StationScreen
 from station.tui.widgets.redraw import Rendered, update_built, update_static
 
@@ -97,6 +100,27 @@ def test_rendered_draws_what_rich_draws_and_lays_the_table_out_once_per_width():
         expected = console.render_lines(_table(), options)           # rich's own layout
         assert console.render_lines(rendered, options) == expected, width
     assert wrapped.renders == 3                                      # widths 57, 30, 120
+
+
+def test_a_frozen_cycle_is_kept_until_collect_all():
+    class Node:
+        pass
+
+    collector.install()
+    try:
+        node = Node()
+        node.self = node                     # a cycle: only the collector frees it
+        ref = weakref.ref(node)
+        gc.collect()                         # a full collection: the survivors are frozen
+        assert gc.get_freeze_count() > 0
+        del node
+        gc.collect()
+        assert ref() is not None             # frozen: not looked at
+        collector.collect_all()
+        assert ref() is None
+    finally:
+        collector.uninstall()
+    assert gc.get_freeze_count() == 0 and collector._freeze_after_full not in gc.callbacks
 
 
 class Panel(StationScreen):

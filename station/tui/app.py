@@ -25,6 +25,7 @@ from core.errors import FpstationError
 from station import capture as notes
 from station.capture import CaptureController, ControllerBusyError, unfinished_sessions
 from station.pipeline import STAGE_ORDER, PipelineRunner, stage_infos
+from station.tui import collector
 from station.tui.config import TuiConfig
 from station.tui.messages import (ControllerNote, DevicesRefreshed, ExportDone, ReplayStep,
                                   ResumeOffer, StageNote, StationOpened, StationProblem)
@@ -102,6 +103,7 @@ class StationApp(App):
     # -- life -----------------------------------------------------------------------------
 
     def on_mount(self) -> None:
+        collector.install()
         for name, cls in SCREEN_NAMES.items():
             self.install_screen(cls(), name)
         self.push_screen("start")
@@ -173,6 +175,7 @@ class StationApp(App):
 
     def on_unmount(self) -> None:
         self.shutdown()
+        collector.uninstall()
 
     def shutdown(self) -> None:
         """Stop the pedal thread, close the devices (the session stays resumable), stop the
@@ -237,6 +240,7 @@ class StationApp(App):
         changed |= self.state.set_phone_url(message.phone_url)
         changed |= self.state.set_database(message.database)
         self._redraw(changed)
+        collector.collect_all()           # the station's libraries are loaded: freeze them
         self.set_interval(2.0, self.refresh_devices)
         if self.config.replay is not None:
             self._start_replay()
@@ -290,6 +294,8 @@ class StationApp(App):
         elif isinstance(note, notes.DeviceChanged) and note.role == "phone":
             changed |= self.state.set_phone_url(self.controller.phone_url)
         self._redraw(changed)
+        if isinstance(note, notes.SessionFinished):
+            collector.collect_all()       # between subjects: a pause does not matter
 
     def on_stage_note(self, message: StageNote) -> None:
         event = message.event
@@ -556,6 +562,7 @@ class StationApp(App):
                 self._problem("The session cannot be closed", str(exc))
                 return
         self._redraw(self.state.close_session())
+        collector.collect_all()           # between subjects: a pause does not matter
         self.action_new_session()
 
     def action_export(self) -> None:
