@@ -169,3 +169,27 @@ def test_a_screen_coming_back_is_restyled_only_when_its_styles_inputs_changed():
     assert plain == [True]                # b's first showing only, never again
     assert after_theme == [True]          # b restyled: the theme changed while it was away
     assert colour.hex.lower() == expected.lower()
+
+
+def test_throttle_draws_at_most_once_per_interval_with_every_part_noted():
+    from station.tui.widgets.redraw import Throttle
+    app = App()
+    drawn: list[tuple[float, frozenset]] = []
+
+    async def run():
+        async with app.run_test() as pilot:
+            loop = asyncio.get_running_loop()
+            throttle = Throttle(app, 0.1, lambda parts: drawn.append((loop.time(), parts)))
+            start = loop.time()
+            for i in range(30):                          # 30 progress notes in 0.3 s
+                throttle.note(frozenset({"processing"} if i % 2 else {"results"}))
+                await asyncio.sleep(0.01)
+            await pilot.pause(0.25)
+            return start
+
+    start = asyncio.run(run())
+    times = [t - start for t, _ in drawn]
+    assert 2 <= len(drawn) <= 5, times
+    assert all(b - a >= 0.09 for a, b in zip(times, times[1:])), times
+    assert set().union(*(p for _, p in drawn)) == {"processing", "results"}
+    assert times[-1] >= 0.3             # the last notes were drawn after they were noted

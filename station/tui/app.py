@@ -24,7 +24,7 @@ from core.capture import CaptureModality
 from core.errors import FpstationError
 from station import capture as notes
 from station.capture import CaptureController, ControllerBusyError, unfinished_sessions
-from station.pipeline import STAGE_ORDER, PipelineRunner, stage_infos
+from station.pipeline import STAGE_ORDER, PipelineRunner, StageState, stage_infos
 from station.tui import collector
 from station.tui.config import TuiConfig
 from station.tui.messages import (ControllerNote, DevicesRefreshed, ExportDone, ReplayStep,
@@ -40,6 +40,7 @@ from station.tui.screens.start import StartScreen
 from station.tui.screens.subject import SubjectChoice, SubjectScreen
 from station.tui.screens.summary import SummaryScreen
 from station.tui.state import StationState, finger_label
+from station.tui.widgets.redraw import Throttle
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,9 @@ __all__ = ["StationApp", "make_app", "SCREEN_NAMES"]
 SCREEN_NAMES = {"start": StartScreen, "subject": SubjectScreen, "capture": CaptureScreen,
                 "processing": ProcessingScreen, "results": ResultsScreen,
                 "summary": SummaryScreen}
+
+#: Seconds between two redraws for a running stage's progress (state changes draw at once).
+PROGRESS_REDRAW_S = 0.2
 
 #: What a failed capture's modal says, by outcome kind: the title (the text is the message).
 FAILURE_TITLES = {"timeout": "Nothing arrived in time", "lost": "A device did not come back",
@@ -88,6 +92,7 @@ class StationApp(App):
         self._stop = threading.Event()
         self._station_closed = False
         self._loading: set[int] = set()
+        self._progress = Throttle(self, PROGRESS_REDRAW_S, self._redraw)
         self.title = f"fpstation · {config.station_name}"
         # Textual replaces sys.stderr once it runs, and multiprocessing's resource tracker
         # (started with the runner's first queue) passes sys.stderr's descriptor to its
@@ -301,7 +306,16 @@ class StationApp(App):
         event = message.event
         if self.state.session is None or event.session_id not in ("", self.state.session.session_id):
             return
-        self._redraw(self.state.apply(event))
+        finger = self.state.processing.get(event.position)
+        was = next((s for k, s, _p, _m in finger.stages if k == event.stage), None) \
+            if finger is not None else None
+        changed = self.state.apply(event)
+        if event.state == was == StageState.RUNNING:
+            # a running stage's progress: drawn at most every PROGRESS_REDRAW_S (a stage may
+            # report per image); the state is current at once for everything that reads it
+            self._progress.note(changed)
+            return
+        self._redraw(changed)
 
     def on_export_done(self, message: ExportDone) -> None:
         if message.error:

@@ -12,10 +12,11 @@ from rich.console import Console, ConsoleOptions, RenderableType, RenderResult
 from rich.measure import Measurement
 from rich.segment import Segment
 from rich.text import Text
+from textual.message_pump import MessagePump
 from textual.widget import Widget
 from textual.widgets import Static
 
-__all__ = ["update_static", "update_built", "set_display", "Rendered"]
+__all__ = ["update_static", "update_built", "set_display", "Rendered", "Throttle"]
 
 _NOTHING = object()
 _ATTRIBUTE = "_station_shown"
@@ -78,6 +79,27 @@ class Rendered:
         if key not in self._measures:
             self._measures[key] = Measurement.get(console, options, self.renderable)
         return self._measures[key]
+
+
+class Throttle:
+    """Calls ``draw(parts)`` at most once every ``interval`` seconds, with the union of the
+    parts noted since the last call (the first note waits ``interval`` too)."""
+
+    def __init__(self, pump: MessagePump, interval: float,
+                 draw: Callable[[frozenset[str]], None]):
+        self.pump, self.interval, self.draw = pump, interval, draw
+        self._parts: frozenset[str] = frozenset()
+        self._timer = None
+
+    def note(self, parts: frozenset[str]) -> None:
+        self._parts |= parts
+        if self._timer is None and self._parts:
+            self._timer = self.pump.set_timer(self.interval, self._fire)
+
+    def _fire(self) -> None:
+        self._timer = None
+        parts, self._parts = self._parts, frozenset()
+        self.draw(parts)
 
 
 def _text_key(text: Text) -> tuple:
