@@ -24,7 +24,8 @@ from core.capture import CaptureModality
 from core.errors import FpstationError
 from station import capture as notes
 from station.capture import CaptureController, ControllerBusyError, unfinished_sessions
-from station.pipeline import STAGE_ORDER, PipelineRunner, stage_infos
+from station.pipeline import STAGE_ORDER, PipelineRunner, StageState, stage_infos
+from station.tui import collector
 from station.tui.config import TuiConfig
 from station.tui.messages import (ControllerNote, DevicesRefreshed, ExportDone, ReplayStep,
                                   ResumeOffer, StageNote, StationOpened, StationProblem)
@@ -39,6 +40,7 @@ from station.tui.screens.start import StartScreen
 from station.tui.screens.subject import SubjectChoice, SubjectScreen
 from station.tui.screens.summary import SummaryScreen
 from station.tui.state import StationState, finger_label
+from station.tui.widgets.redraw import Throttle
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +50,9 @@ __all__ = ["StationApp", "make_app", "SCREEN_NAMES"]
 SCREEN_NAMES = {"start": StartScreen, "subject": SubjectScreen, "capture": CaptureScreen,
                 "processing": ProcessingScreen, "results": ResultsScreen,
                 "summary": SummaryScreen}
+
+#: Seconds between two redraws for a running stage's progress (state changes draw at once).
+PROGRESS_REDRAW_S = 0.2
 
 #: What a failed capture's modal says, by outcome kind: the title (the text is the message).
 FAILURE_TITLES = {"timeout": "Nothing arrived in time", "lost": "A device did not come back",
@@ -87,6 +92,7 @@ class StationApp(App):
         self._stop = threading.Event()
         self._station_closed = False
         self._loading: set[int] = set()
+        self._progress = Throttle(self, PROGRESS_REDRAW_S, self._redraw)
         self.title = f"fpstation · {config.station_name}"
         # Textual replaces sys.stderr once it runs, and multiprocessing's resource tracker
         # (started with the runner's first queue) passes sys.stderr's descriptor to its
@@ -102,6 +108,7 @@ class StationApp(App):
     # -- life -----------------------------------------------------------------------------
 
     def on_mount(self) -> None:
+        collector.install()
         for name, cls in SCREEN_NAMES.items():
             self.install_screen(cls(), name)
         self.push_screen("start")
@@ -173,6 +180,7 @@ class StationApp(App):
 
     def on_unmount(self) -> None:
         self.shutdown()
+        collector.uninstall()
 
     def shutdown(self) -> None:
         """Stop the pedal thread, close the devices (the session stays resumable), stop the
@@ -214,6 +222,10 @@ class StationApp(App):
     def _redraw(self, changed: frozenset[str]) -> None:
         if not changed or self._station_closed:
             return
+        if changed & {"processing", "session"}:
+            queue = self.get_screen("processing")
+            if queue.is_mounted and queue is not self.screen:
+                queue.sync_rows(self.state)     # F4 then shows them without building them
         for screen in reversed(self.screen_stack):
             if isinstance(screen, StationScreen):
                 if screen.is_mounted:
@@ -233,6 +245,7 @@ class StationApp(App):
         changed |= self.state.set_phone_url(message.phone_url)
         changed |= self.state.set_database(message.database)
         self._redraw(changed)
+        collector.collect_all()           # the station's libraries are loaded: freeze them
         self.set_interval(2.0, self.refresh_devices)
         if self.config.replay is not None:
             self._start_replay()
@@ -286,12 +299,23 @@ class StationApp(App):
         elif isinstance(note, notes.DeviceChanged) and note.role == "phone":
             changed |= self.state.set_phone_url(self.controller.phone_url)
         self._redraw(changed)
+        if isinstance(note, notes.SessionFinished):
+            collector.collect_all()       # between subjects: a pause does not matter
 
     def on_stage_note(self, message: StageNote) -> None:
         event = message.event
         if self.state.session is None or event.session_id not in ("", self.state.session.session_id):
             return
-        self._redraw(self.state.apply(event))
+        finger = self.state.processing.get(event.position)
+        was = next((s for k, s, _p, _m in finger.stages if k == event.stage), None) \
+            if finger is not None else None
+        changed = self.state.apply(event)
+        if event.state == was == StageState.RUNNING:
+            # a running stage's progress: drawn at most every PROGRESS_REDRAW_S (a stage may
+            # report per image); the state is current at once for everything that reads it
+            self._progress.note(changed)
+            return
+        self._redraw(changed)
 
     def on_export_done(self, message: ExportDone) -> None:
         if message.error:
@@ -552,6 +576,7 @@ class StationApp(App):
                 self._problem("The session cannot be closed", str(exc))
                 return
         self._redraw(self.state.close_session())
+        collector.collect_all()           # between subjects: a pause does not matter
         self.action_new_session()
 
     def action_export(self) -> None:
