@@ -324,9 +324,18 @@ _WORKER: dict = {}
 _CANCEL_SLOTS = 1024
 
 
+#: Pipeline workers run this much nicer than the station, so that the operator's screen and
+#: the capture (same machine, 2 cores) come first; the workers get the rest.
+WORKER_NICENESS = 5
+
+
 def _init_worker(events, cancel) -> None:
     from core.memory import keep_freed_memory
     keep_freed_memory()
+    try:
+        os.nice(WORKER_NICENESS)
+    except (AttributeError, OSError):          # no os.nice (Windows) or not permitted
+        pass
     _WORKER["events"] = events
     _WORKER["cancel"] = cancel
     os.environ.setdefault("OMP_NUM_THREADS", "1")
