@@ -20,6 +20,18 @@ from station.errors import UsageError
 MARKER = "demo.json"
 
 
+def _init_simulation_worker() -> None:
+    """The phantom booth's simulation stands in for the devices' own hardware, so it runs as
+    nice as the pipeline's workers and shares the CPU with them, not with the station."""
+    from core.memory import keep_freed_memory
+    from station.pipeline import WORKER_NICENESS
+    keep_freed_memory()
+    try:
+        os.nice(WORKER_NICENESS)
+    except (AttributeError, OSError):
+        pass
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "demo", help="headless enrollment of a phantom subject at an emulated booth: capture, "
@@ -105,10 +117,9 @@ def run(args: argparse.Namespace) -> int:
     progress = TerminalProgress(6 * len(positions), len(positions), len(infos),
                                 quiet=args.quiet)
     timings: dict[str, float] = {}
-    from core.memory import keep_freed_memory
     sim_pool = ProcessPoolExecutor(1 if args.profile == "small" else 2,
                                    mp_context=mp.get_context("spawn"),
-                                   initializer=keep_freed_memory)
+                                   initializer=_init_simulation_worker)
     try:
         booth = PhantomBooth(args.seed, positions, args.profile, executor=sim_pool,
                              phone_spool=str((out / "phone-spool").resolve()))
