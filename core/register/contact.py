@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 from scipy.spatial.transform import Rotation
+from scipy.stats import hypergeom
 
 from core.errors import InputError, PipelineError
 from core.image import FingerImage, ImageModality
@@ -23,7 +24,7 @@ from core.pose import Pose
 from core.register.align2d import Rigid2D, crop_region, fit_rigid, warp_to_frame
 from core.register.deformation import DeformationField, deformation_field, empty_field
 from core.register.gallery import NEAR_CONTACT_DEPTH_MM, GalleryFinger, lift, move_to_pose, unwrap_moved
-from core.register.scaled_ortho import PoseFit, platen_mm, ransac_pose, refine_pose
+from core.register.scaled_ortho import PoseFit, platen_mm, ransac_pose, refine_pose, rotation_error_deg
 from core.views import Rendering
 
 #: Stage names of the paper's runtime table, in its order.
@@ -42,12 +43,22 @@ class ContactParams:
     min_impression_minutiae : an impression with fewer minutiae is "not registered".
     min_ridge_area_mm2 : below this ridge area such an impression is called too small.
     min_pose_inliers : fewer pairs agreeing on a pose end the registration ("not registered").
-    min_inliers : the final 2D alignment needs at least this many inliers to be accepted.
+    min_inliers : the final 2D alignment needs at least this many inliers to be accepted (the
+        pose's own minimum, ``min_pose_inliers``) ...
+    max_log10_nfa : ... a number of false alarms (:class:`ChanceMatches`, the inliers chance
+        alone would give for the two templates' sizes and overlap) of at most ``10 **`` this
+        (0: fewer than one alignment as good expected by chance, the a-contrario threshold) ...
     min_inlier_fraction : ... and at least this fraction of the matched pairs.
     max_rms_px : ... and an inlier RMS error at most this.
     max_rounds : match -> pose -> re-unwrap rounds (continued while the inlier count grows).
+    converged_deg : a round whose pose turns less than this from the previous round's ends the
+        rounds without re-unwrapping (the pose-aware unwrapping depends on the rotation only,
+        and a rotation this small changes the unwrapped image by less than the alignment's
+        tolerance; it is also about the pose's own accuracy).
     near_contact_depth_mm : part of the cloud kept at a pose (see core.register.gallery).
     crop_margin_px : the impression's region is grown by this much before cropping.
+    footprint_margin_mm : at a pose, only the part of the finger that lands on the impression's
+        region grown by this much is unwrapped (None: the whole near-contact part).
     boundary_points : points sampled along the impression's contact boundary (pose term).
     boundary_term : use the contact-boundary term in the pose refit (False: the paper's
         objective alone, for comparison).
@@ -61,12 +72,15 @@ class ContactParams:
     min_impression_minutiae: int = 8
     min_ridge_area_mm2: float = 25.0
     min_pose_inliers: int = 6
-    min_inliers: int = 16
+    min_inliers: int = 6
+    max_log10_nfa: float = 0.0
     min_inlier_fraction: float = 0.4
     max_rms_px: float = 6.0
     max_rounds: int = 3
+    converged_deg: float = 1.0
     near_contact_depth_mm: float = NEAR_CONTACT_DEPTH_MM
     crop_margin_px: int = 8
+    footprint_margin_mm: float | None = 1.5
     boundary_points: int = 80
     boundary_term: bool = True
     boundary_inset_px: int = 2
@@ -75,6 +89,76 @@ class ContactParams:
 
 
 DEFAULT_PARAMS = ContactParams()
+
+
+@dataclass(frozen=True)
+class ChanceMatches:
+    """How many of a final alignment's inliers chance alone would give (an a-contrario test).
+
+    Model (the classic one of fingerprint individuality, Pankanti, Prabhakar and Jain 2002):
+    the overlap of the impression's region and the aligned image is ``cells`` discs of the
+    alignment's tolerance; the impression's ``n`` and the image's ``m`` minutiae in it fall on
+    cells at random, so the number that coincide under one alignment is hypergeometric
+    (``cells``, ``n``, ``m``). The alignment search tries about ``tests`` distinct alignments
+    (``cells`` translations times the rotations that move the overlap's rim by one tolerance).
+    The number of false alarms ``NFA = tests * P(X >= inliers)`` bounds how many alignments as
+    good chance would produce for this pair of templates; only positions are used (not the
+    minutiae's directions, types or MCC similarity, which every real pair also has to agree on),
+    so the bound is conservative.
+
+    Attributes
+    ----------
+    overlap_px : pixels of the impression's region covered by the aligned image.
+    cells : int, the overlap in tolerance discs.
+    impression_minutiae, image_minutiae : minutiae of each side inside the overlap.
+    inliers : the alignment's inliers.
+    expected : inliers expected by chance under one alignment (``n m / cells``).
+    tests : alignments tried.
+    log10_nfa : log10 of the number of false alarms.
+    """
+
+    overlap_px: int
+    cells: int
+    impression_minutiae: int
+    image_minutiae: int
+    inliers: int
+    expected: float
+    tests: float
+    log10_nfa: float
+
+
+def chance_matches(inliers: int, impression_xy: np.ndarray, image_xy: np.ndarray,
+                   overlap: np.ndarray, tol_px: float) -> ChanceMatches:
+    """The a-contrario figures (:class:`ChanceMatches`) of a final alignment.
+
+    Parameters
+    ----------
+    inliers : the alignment's inlier count.
+    impression_xy : (N, 2) impression minutiae (col, row).
+    image_xy : (M, 2) the aligned image's minutiae carried into the impression's frame.
+    overlap : (H, W) bool, impression region covered by the aligned image.
+    tol_px : the alignment's inlier tolerance, pixels.
+    """
+    ov = np.asarray(overlap, bool)
+    h, w = ov.shape
+
+    def inside(xy):
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        c, r = np.rint(xy[:, 0]).astype(np.int64), np.rint(xy[:, 1]).astype(np.int64)
+        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        return int(np.count_nonzero(ov[r[ok], c[ok]]))
+
+    k = int(inliers)
+    area = int(np.count_nonzero(ov))
+    # the inliers lie in the overlap (up to its edge): count them on both sides
+    n, m = max(inside(impression_xy), k), max(inside(image_xy), k)
+    disc = np.pi * tol_px ** 2
+    cells = max(int(round(area / disc)), n, m, 1)
+    rotations = max(1.0, 2.0 * np.pi * np.sqrt(area / np.pi) / tol_px)
+    tests = cells * rotations
+    log_p = float(hypergeom.logsf(k - 1, cells, n, m)) if k > 0 else 0.0
+    return ChanceMatches(area, cells, n, m, k, n * m / cells, tests,
+                         float(np.log10(tests) + log_p / np.log(10.0)))
 
 
 @dataclass(frozen=True)
@@ -91,6 +175,9 @@ class RoundResult:
     inliers : matched pairs of the re-unwrapped image that the 2D rigid alignment explains.
     matched : pairs matched between the re-unwrapped image and the impression.
     rms_px : their RMS error, pixels.
+    chance : ChanceMatches of that alignment (None without one).
+    converged : the pose turned less than ``converged_deg`` from the previous round's: the
+        round stopped there (no re-unwrapping; the previous round's image stands).
     """
 
     pairs: int
@@ -101,6 +188,8 @@ class RoundResult:
     inliers: int = 0
     matched: int = 0
     rms_px: float = float("nan")
+    chance: "ChanceMatches | None" = None
+    converged: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,6 +244,7 @@ class ContactRegistration:
     stage_seconds: dict = field(default_factory=dict)
     stage_cpu_seconds: dict = field(default_factory=dict)
     cpu_seconds: float = 0.0
+    chance: ChanceMatches | None = None
 
     def contact_image(self) -> np.ndarray | None:
         """The pose-aware image as a contact print: dark ridges on white, (H, W) uint8."""
@@ -401,11 +491,33 @@ class _Round:
         return 0 if self.alignment is None else self.alignment.n_inliers
 
 
+def _footprint(pose: Pose, region: np.ndarray, ppi: float, margin_mm: float | None):
+    """The test of :func:`core.register.gallery.move_to_pose` keeping the points that ``pose``
+    puts on the impression's region grown by ``margin_mm`` (None without a margin)."""
+    if margin_mm is None:
+        return None
+    pitch = 25.4 / ppi
+    grown = crop_region(region, int(round(margin_mm / pitch)))
+    h, w = grown.shape
+    k, t = pose.scale, pose.translation[:2]
+
+    def keep(xy: np.ndarray) -> np.ndarray:
+        q = k * xy + t
+        c = np.rint(q[:, 0] / pitch + 0.5 * (w - 1)).astype(np.int64)
+        r = np.rint(0.5 * (h - 1) - q[:, 1] / pitch).astype(np.int64)
+        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        ok[ok] = grown[r[ok], c[ok]]
+        return ok
+
+    return keep
+
+
 def _one_round(gallery: GalleryFinger, source: Rendering, src: np.ndarray, dst: np.ndarray,
                boundary: np.ndarray, tpl_imp: MCCTemplate, impression: FingerImage,
-               params: ContactParams, ex: MinutiaeExtractor, rng: np.random.Generator,
-               clock: _Timer) -> _Round:
-    """Pose from the pairs (source image, impression), re-unwrap at it, match and align."""
+               region: np.ndarray, params: ContactParams, ex: MinutiaeExtractor,
+               rng: np.random.Generator, clock: _Timer, previous: Pose | None = None) -> _Round:
+    """Pose from the pairs (source image, impression), re-unwrap at it, match and align (not
+    when the pose is within ``converged_deg`` of the ``previous`` round's)."""
     ppi = impression.ppi
     clock.start("pose_estimation")
     fit, brms, n_lifted = estimate_pose(source, src, dst, boundary, ppi, impression.shape,
@@ -414,9 +526,13 @@ def _one_round(gallery: GalleryFinger, source: Rendering, src: np.ndarray, dst: 
         got = 0 if fit is None else fit.n_inliers
         return _Round(RoundResult(n_lifted, got, None, float("nan"), float("nan")))
     summary = RoundResult(n_lifted, fit.n_inliers, fit.pose, fit.residual_mm / (25.4 / ppi), brms)
+    if previous is not None and rotation_error_deg(fit.pose.rotation,
+                                                   previous.rotation) < params.converged_deg:
+        return _Round(replace(summary, converged=True), fit=fit)
     clock.start("rigid_transformation")
     try:
-        moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm)
+        moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm,
+                             _footprint(fit.pose, region, ppi, params.footprint_margin_mm))
         clock.start("pose_aware_unwrapping")
         rendering = unwrap_moved(moved, ppi)
     except PipelineError:
@@ -425,19 +541,37 @@ def _one_round(gallery: GalleryFinger, source: Rendering, src: np.ndarray, dst: 
     pa = ex.extract(rendering.unwrapped.image)
     if len(pa.minutiae) < 3:
         return _Round(summary, rendering, fit=fit)
-    _, p_src, p_dst = _matched(build_template(pa.minutiae, ppi), tpl_imp)
+    tpl_pa = build_template(pa.minutiae, ppi)
+    _, p_src, p_dst = _matched(tpl_pa, tpl_imp)
     align = fit_rigid(p_src, p_dst, params.align_tol_px)
+    chance = None
+    if align is not None:
+        h, w = impression.shape
+        covered = cv2.warpAffine(rendering.unwrapped.image.mask.astype(np.uint8),
+                                 align.matrix().astype(np.float32), (w, h),
+                                 flags=cv2.INTER_NEAREST) > 0
+        chance = chance_matches(align.n_inliers, tpl_imp.minutiae[:, :2],
+                                align.apply(tpl_pa.minutiae[:, :2]), covered & region,
+                                params.align_tol_px)
     summary = replace(summary, inliers=0 if align is None else align.n_inliers,
-                      matched=len(p_src), rms_px=float("nan") if align is None else align.rms_px)
+                      matched=len(p_src), rms_px=float("nan") if align is None else align.rms_px,
+                      chance=chance)
     return _Round(summary, rendering, align, fit, p_src, p_dst)
 
 
-def _acceptance(best: _Round, params: ContactParams) -> str | None:
+def _acceptance(best: _Round, params: ContactParams, ppi: float) -> str | None:
     """None when the best round's final alignment passes the test, else why not."""
     n_in, matched = best.inliers, len(best.src)
     if n_in < params.min_inliers:
         return (f"{n_in} matched minutiae fit the final alignment (at least "
                 f"{params.min_inliers} needed)")
+    ch = best.summary.chance
+    if ch is not None and ch.log10_nfa > params.max_log10_nfa:
+        return (f"the final alignment's {n_in} inliers could come by chance ({ch.expected:.1f} "
+                f"expected under one alignment for {ch.impression_minutiae} and "
+                f"{ch.image_minutiae} minutiae on {ch.overlap_px * (25.4 / ppi) ** 2:.0f} mm^2; "
+                f"number of false alarms 10^{ch.log10_nfa:.1f}, at most "
+                f"10^{params.max_log10_nfa:g} accepted)")
     if n_in / max(matched, 1) < params.min_inlier_fraction:
         return (f"only {n_in} of {matched} matched minutiae fit the final alignment "
                 f"(at least {params.min_inlier_fraction:.0%} needed)")
@@ -503,12 +637,12 @@ def _register(gallery, impression, params, extractor, impression_extraction,
     rounds: list[RoundResult] = []
     best: _Round | None = None
     source, src, dst = gallery.generic, g_src, g_dst
-    for _ in range(params.max_rounds):           # while the inliers grow
-        rnd = _one_round(gallery, source, src, dst, boundary, tpl_imp, impression, params, ex,
-                         rng, clock)
+    for _ in range(params.max_rounds):           # while the inliers grow and the pose moves
+        rnd = _one_round(gallery, source, src, dst, boundary, tpl_imp, impression, region,
+                         params, ex, rng, clock, None if best is None else best.fit.pose)
         rounds.append(rnd.summary)
         if rnd.alignment is None and rnd.src is None:
-            break                                # no pose, or nothing to match at it
+            break                                # no pose, nothing to match at it, or converged
         if best is None or rnd.inliers > best.inliers:
             best = rnd
         if rnd.inliers <= prev:
@@ -529,8 +663,9 @@ def _register(gallery, impression, params, extractor, impression_extraction,
     base.update(pose=best.fit.pose, pose_inliers=best.fit.n_inliers,
                 pose_residual_px=best.fit.residual_mm / (25.4 / ppi), inliers=best.inliers,
                 matched=len(best.src),
-                residual_px=float("nan") if best.alignment is None else best.alignment.rms_px)
-    failed = _acceptance(best, params)
+                residual_px=float("nan") if best.alignment is None else best.alignment.rms_px,
+                chance=best.summary.chance)
+    failed = _acceptance(best, params, ppi)
     if failed:
         return finish(False, _not_registered(failed))
     image = _in_impression_frame(best, region, impression.shape, params, ppi)

@@ -120,13 +120,19 @@ class Outcome:
     deformation_pose_aware: float
     stage_seconds: dict
     stage_cpu_seconds: dict
+    matched: int = 0
+    log10_nfa: float = float("nan")
+    chance_expected: float = float("nan")
 
     @classmethod
     def of(cls, reg: ContactRegistration) -> "Outcome":
+        ch = reg.chance
         return cls(reg.registered, reg.reason, reg.score_generic, reg.score_pose_aware,
                    reg.inliers, reg.pose_inliers, reg.residual_px, len(reg.rounds),
                    reg.deformation_generic.mean_mm, reg.deformation_pose_aware.mean_mm,
-                   dict(reg.stage_seconds), dict(reg.stage_cpu_seconds))
+                   dict(reg.stage_seconds), dict(reg.stage_cpu_seconds), reg.matched,
+                   float("nan") if ch is None else ch.log10_nfa,
+                   float("nan") if ch is None else ch.expected)
 
 
 def gallery_cloud(scans, mode: str) -> tuple[PointCloud, LocalDepth, Pose, tuple[float, float]]:
@@ -310,7 +316,16 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
     per_impression = [sum(r.stage_seconds[s] for s in STAGES[1:]) for r in ok]
     n_frames = max(1, len(regs) // max(1, len(cases)))
     amortised = [p + stages["general_unwrapping"] / n_frames for p in per_impression]
+    gen_cpu = _median([c.gallery.cpu_seconds["general_unwrapping"] for c in cases])
+    amortised_cpu = [sum(r.stage_cpu_seconds[s] for s in STAGES[1:]) + gen_cpu / n_frames
+                     for r in ok]
     imp_reg = [r for _, _, r in impostor if r.registered]
+    imp_detail = [{"seed": cases[ci].seed, "gallery_seed": cases[cj].seed, "inliers": r.inliers,
+                   "matched": r.matched, "rms_px": r.residual_px, "log10_nfa": r.log10_nfa,
+                   "chance_expected": r.chance_expected}
+                  for ci, cj, r in impostor if r.registered]
+    gen_nfa = [r.log10_nfa for r in ok]
+    imp_nfa = [r.log10_nfa for _, _, r in impostor]
     return {
         "cloud": args.cloud, "contact_model": args.contact_model, "realistic": bool(args.realistic),
         "boundary_term": not getattr(args, "no_boundary_term", False),
@@ -335,7 +350,9 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
         "seconds_amortised_median": _median(amortised),
         "stage_cpu_seconds": {s: _median([r.stage_cpu_seconds[s] for r in ok]) for s in STAGES},
         "cpu_seconds_total_median": _median([sum(r.stage_cpu_seconds[s] for s in STAGES) for r in ok]),
+        "cpu_seconds_amortised_median": _median(amortised_cpu),
         "impostor_queries": len(impostor), "impostor_registered": len(imp_reg),
+        "impostor_registered_details": imp_detail,
         "impostors_per_impression": len(impostor) // max(1, len(regs)),
         "acceptance": {
             "genuine_inliers_min": int(min((r.inliers for r in ok), default=0)),
@@ -344,6 +361,12 @@ def _figures(args, cases, genuine, impostor, failures, pg_gen, pg_imp, t_start) 
             "impostor_pose_inliers_max": int(max((r.pose_inliers for _, _, r in impostor), default=0)),
             "genuine_pose_inliers_min": int(min((r.pose_inliers for r in ok), default=0)),
             "genuine_rms_px_max": float(max((r.residual_px for r in ok), default=float("nan"))),
+            "genuine_log10_nfa_max": float(max((v for v in gen_nfa if np.isfinite(v)),
+                                               default=float("nan"))),
+            "genuine_log10_nfa_p95": _pct(gen_nfa, 95),
+            "impostor_log10_nfa_min": float(min((v for v in imp_nfa if np.isfinite(v)),
+                                                default=float("nan"))),
+            "impostor_log10_nfa_p5": _pct(imp_nfa, 5),
             "impostor_reasons": _reason_counts([r for _, _, r in impostor]),
         },
         "rounds_median": _median([r.rounds for r in ok]),
