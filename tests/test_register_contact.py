@@ -77,6 +77,45 @@ def test_impression_of_another_finger_is_not_registered(cases):
         assert reg.image is None and np.isnan(reg.score_pose_aware)
 
 
+def test_impostor_aligned_by_chance_is_declined_by_the_number_of_false_alarms(cases):
+    """With the pose step and the inlier floor relaxed, impostor impressions reach the final
+    alignment; the a-contrario test declines every one that does, saying so."""
+    from core.register.contact import ContactParams
+
+    loose = ContactParams(min_pose_inliers=3, min_inliers=0)
+    other, reached = cases[1], 0
+    for i in other.frames:
+        reg = register_contact(cases[0].gallery, _frame(other, i), params=loose)
+        assert not reg.registered
+        if reg.chance is not None:
+            reached += 1
+            assert reg.chance.log10_nfa > loose.max_log10_nfa
+            assert "could come by chance" in reg.reason
+    assert reached >= 1
+
+
+def test_genuine_registration_is_far_from_chance(genuine):
+    _, _, reg = genuine
+    assert reg.chance is not None and reg.chance.log10_nfa < -5.0
+    assert reg.chance.inliers == reg.inliers
+
+
+def test_impression_extracted_from_its_textured_part_keeps_the_whole_frames_minutiae(cases):
+    from core.minutiae import get_extractor
+    from core.register.contact import extract_impression
+
+    ex = get_extractor("fpstation", keep_maps=True)
+    img = _frame(cases[0], cases[0].frames[3])
+    whole, part = ex.extract(img), extract_impression(ex, img)
+    a = np.array([[m.x, m.y] for m in whole.minutiae])
+    b = np.array([[m.x, m.y] for m in part.minutiae])
+    near = np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1) < 1.5
+    assert near.mean() >= 0.9 and abs(len(a) - len(b)) <= 0.1 * len(a)
+    assert part.mask.shape == img.shape and (part.mask ^ whole.mask).sum() < 0.02 * whole.mask.sum()
+    blank = FingerImage(np.full((200, 200), 215, np.uint8), ppi=500, modality=ImageModality.CONTACT)
+    assert extract_impression(ex, blank).minutiae == []
+
+
 def test_impression_too_small_is_not_registered(cases):
     case = cases[0]
     frame = case.sequence.frames[int(case.frames[4])]

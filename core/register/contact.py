@@ -301,6 +301,47 @@ def ridge_area_mm2(pixels: np.ndarray, ppi: float = 500.0) -> float:
     return float(np.count_nonzero(mask) * (25.4 / ppi) ** 2)
 
 
+#: An impression is cropped to its ridge-textured part grown by this much before its minutiae
+#: are extracted (the extractor's blocks and filters see the same neighbourhood as in the
+#: whole frame; on phantom frames the same minutiae within one, in 60 % of the time).
+EXTRACT_PAD_PX = 48
+
+
+def extract_impression(extractor: MinutiaeExtractor, impression: FingerImage,
+                       pad_px: int = EXTRACT_PAD_PX) -> ExtractionResult:
+    """The impression's minutiae and mask, extracted from its ridge-textured part only.
+
+    The frame is cropped to the bounding box of the pixels with ridge texture (as
+    :func:`ridge_area_mm2`) grown by ``pad_px``; minutiae and mask are returned in the whole
+    frame's pixels (the other maps are left out: None). A frame without texture is extracted
+    whole (its reason then comes from the extractor).
+    """
+    img = np.asarray(impression.pixels, np.float32)
+    k = (TEXTURE_WINDOW_PX, TEXTURE_WINDOW_PX)
+    mean = cv2.blur(img, k)
+    rows, cols = np.nonzero(cv2.blur(img * img, k) - mean * mean >= TEXTURE_STD ** 2)
+    h, w = impression.shape
+    if len(rows) == 0:
+        return replace(extractor.extract(impression), orientation=None, coherence=None,
+                       enhanced=None, skeleton=None)
+    r0, r1 = max(0, int(rows.min()) - pad_px), min(h, int(rows.max()) + pad_px + 1)
+    c0, c1 = max(0, int(cols.min()) - pad_px), min(w, int(cols.max()) + pad_px + 1)
+    if (r0, r1, c0, c1) == (0, h, 0, w):
+        res = extractor.extract(impression)
+        return replace(res, orientation=None, coherence=None, enhanced=None, skeleton=None)
+    sub = replace(impression, pixels=np.ascontiguousarray(impression.pixels[r0:r1, c0:c1]),
+                  mask=None if impression.mask is None else impression.mask[r0:r1, c0:c1],
+                  position_map=None, normal_map=None)
+    res = extractor.extract(sub)
+    mask = None
+    if res.mask is not None:
+        mask = np.zeros((h, w), bool)
+        mask[r0:r1, c0:c1] = res.mask
+    return replace(res, minutiae=[replace(m, x=m.x + c0, y=m.y + r0) for m in res.minutiae],
+                   shape=(h, w), mask=mask, orientation=None, coherence=None, enhanced=None,
+                   skeleton=None)
+
+
 def contact_boundary(mask: np.ndarray, n_points: int, inset_px: int, margin_px: int = 4) -> np.ndarray:
     """Points (col, row) along the outer boundary of a contact region, ``inset_px`` inside it,
     evenly spaced; points within ``margin_px`` of the image border (where the image, not the
@@ -605,7 +646,8 @@ def _register(gallery, impression, params, extractor, impression_extraction,
     rng = np.random.default_rng(params.seed)
     clock = _Timer()
     clock.start("feature_extraction")
-    res = impression_extraction if impression_extraction is not None else ex.extract(impression)
+    res = (impression_extraction if impression_extraction is not None
+           else extract_impression(ex, impression))
     region = res.mask if res.mask is not None else np.ones(impression.shape, bool)
     empty = empty_field(25.4 / ppi)
     base = dict(pose=None, inliers=0, matched=0, residual_px=float("nan"), pose_inliers=0,

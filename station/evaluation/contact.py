@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -20,7 +20,7 @@ from core.minutiae.metrics import eer
 from core.pointcloud import PointCloud
 from core.pose import Pose
 from core.register.contact import (STAGES, ContactParams, ContactRegistration, as_contact_print,
-                                   register_contact)
+                                   extract_impression, register_contact)
 from core.register.gallery import GalleryFinger, prepare_gallery
 from core.register.pose_gallery import best_pose_score, build_pose_gallery, contact_poses
 from core.register.rolling import choose_frames
@@ -234,9 +234,8 @@ def run(args, progress) -> dict:
         for i in case.frames:
             img = FingerImage(case.sequence.frames[int(i)], ppi=case.sequence.ppi,
                               modality=ImageModality.CONTACT)
-            # the registration needs the minutiae and the mask only: drop the other maps
-            res = replace(ex.extract(img), orientation=None, coherence=None, enhanced=None,
-                          skeleton=None)
+            # as the registration extracts it (minutiae and mask only)
+            res = extract_impression(ex, img)
             tpl = build_template(res.minutiae, img.ppi) if res.minutiae else None
             queries.append((len(cases) - 1, int(i), img, res, tpl))
     progress(f"{len(cases)} fingers, {len(queries)} impressions; registering genuine pairs")
