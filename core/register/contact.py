@@ -57,8 +57,6 @@ class ContactParams:
         tolerance; it is also about the pose's own accuracy).
     near_contact_depth_mm : part of the cloud kept at a pose (see core.register.gallery).
     crop_margin_px : the impression's region is grown by this much before cropping.
-    footprint_margin_mm : at a pose, only the part of the finger that lands on the impression's
-        region grown by this much is unwrapped (None: the whole near-contact part).
     boundary_points : points sampled along the impression's contact boundary (pose term).
     boundary_term : use the contact-boundary term in the pose refit (False: the paper's
         objective alone, for comparison).
@@ -80,7 +78,6 @@ class ContactParams:
     converged_deg: float = 1.0
     near_contact_depth_mm: float = NEAR_CONTACT_DEPTH_MM
     crop_margin_px: int = 8
-    footprint_margin_mm: float | None = 1.5
     boundary_points: int = 80
     boundary_term: bool = True
     boundary_inset_px: int = 2
@@ -532,27 +529,6 @@ class _Round:
         return 0 if self.alignment is None else self.alignment.n_inliers
 
 
-def _footprint(pose: Pose, region: np.ndarray, ppi: float, margin_mm: float | None):
-    """The test of :func:`core.register.gallery.move_to_pose` keeping the points that ``pose``
-    puts on the impression's region grown by ``margin_mm`` (None without a margin)."""
-    if margin_mm is None:
-        return None
-    pitch = 25.4 / ppi
-    grown = crop_region(region, int(round(margin_mm / pitch)))
-    h, w = grown.shape
-    k, t = pose.scale, pose.translation[:2]
-
-    def keep(xy: np.ndarray) -> np.ndarray:
-        q = k * xy + t
-        c = np.rint(q[:, 0] / pitch + 0.5 * (w - 1)).astype(np.int64)
-        r = np.rint(0.5 * (h - 1) - q[:, 1] / pitch).astype(np.int64)
-        ok = (c >= 0) & (c < w) & (r >= 0) & (r < h)
-        ok[ok] = grown[r[ok], c[ok]]
-        return ok
-
-    return keep
-
-
 def _one_round(gallery: GalleryFinger, source: Rendering, src: np.ndarray, dst: np.ndarray,
                boundary: np.ndarray, tpl_imp: MCCTemplate, impression: FingerImage,
                region: np.ndarray, params: ContactParams, ex: MinutiaeExtractor,
@@ -572,8 +548,7 @@ def _one_round(gallery: GalleryFinger, source: Rendering, src: np.ndarray, dst: 
         return _Round(replace(summary, converged=True), fit=fit)
     clock.start("rigid_transformation")
     try:
-        moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm,
-                             _footprint(fit.pose, region, ppi, params.footprint_margin_mm))
+        moved = move_to_pose(gallery, fit.pose, params.near_contact_depth_mm)
         clock.start("pose_aware_unwrapping")
         rendering = unwrap_moved(moved, ppi)
     except PipelineError:

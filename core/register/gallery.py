@@ -157,14 +157,9 @@ def near_contact_points(gallery: GalleryFinger, rotation: np.ndarray,
 
 
 def move_to_pose(gallery: GalleryFinger, pose: Pose,
-                 depth_mm: float = NEAR_CONTACT_DEPTH_MM, footprint=None) -> MovedFinger:
+                 depth_mm: float = NEAR_CONTACT_DEPTH_MM) -> MovedFinger:
     """Rotate the gallery cloud to ``pose`` (its rotation only) and keep the part that can
     touch the platen (:func:`near_contact_points`).
-
-    Parameters
-    ----------
-    footprint : optional callable, (M, 2) view-frame x, y (mm) of the near-contact points ->
-        (M,) bool: only the points it keeps are kept (e.g. those over an impression).
 
     Raises
     ------
@@ -172,13 +167,8 @@ def move_to_pose(gallery: GalleryFinger, pose: Pose,
         Almost nothing of the finger faces the platen at that pose.
     """
     rot = Pose(pose.rotation)
-    # one product for the heights, the footprint and the moved points (as near_contact_points)
-    z = gallery.cloud.points @ rot.rotation[2]
-    idx = np.flatnonzero(z >= float(np.percentile(z, FRONT_PERCENTILE)) - depth_mm)
+    idx = near_contact_points(gallery, rot.rotation, depth_mm)
     moved = gallery.cloud.points[idx] @ rot.rotation.T
-    if footprint is not None:
-        keep = np.asarray(footprint(moved[:, :2]), bool)
-        idx, moved = idx[keep], moved[keep]
     if len(idx) < 100:
         raise PipelineError("the 3D finger shows almost nothing to the platen at this pose")
     ld = gallery.depth
