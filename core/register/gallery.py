@@ -168,14 +168,14 @@ def move_to_pose(gallery: GalleryFinger, pose: Pose,
     """
     rot = Pose(pose.rotation)
     idx = near_contact_points(gallery, rot.rotation, depth_mm)
-    moved = gallery.cloud.points[idx] @ rot.rotation.T
     if len(idx) < 100:
         raise PipelineError("the 3D finger shows almost nothing to the platen at this pose")
     ld = gallery.depth
     sub = LocalDepth(ld.depth[idx], ld.normals[idx],
                      None if ld.centroids is None else ld.centroids[idx], ld.counts[idx],
                      ld.valid[idx], ld.radius_mm, ld.method)
-    return MovedFinger(rot, idx, PointCloud(moved), sub.transformed(rot), sub)
+    return MovedFinger(rot, idx, PointCloud(rot.apply(gallery.cloud.points[idx])),
+                       sub.transformed(rot), sub)
 
 
 def unwrap_moved(moved: MovedFinger, ppi: float = DEFAULT_PPI) -> Rendering:
