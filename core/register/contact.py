@@ -218,6 +218,8 @@ class ContactRegistration:
         not a registration stage).
     stage_cpu_seconds : CPU seconds (time.process_time) per stage, same keys.
     cpu_seconds : CPU seconds of the whole call.
+    chance : ChanceMatches of the best round's final alignment, the acceptance's chance test
+        (None when no round reached an alignment).
     """
 
     registered: bool
