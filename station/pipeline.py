@@ -329,13 +329,19 @@ _CANCEL_SLOTS = 1024
 WORKER_NICENESS = 5
 
 
-def _init_worker(events, cancel) -> None:
+def prepare_worker_process() -> None:
+    """What every background worker process does first: keep freed memory for reuse
+    (:mod:`core.memory`) and run :data:`WORKER_NICENESS` nicer than the station."""
     from core.memory import keep_freed_memory
     keep_freed_memory()
     try:
         os.nice(WORKER_NICENESS)
     except (AttributeError, OSError):          # no os.nice (Windows) or not permitted
         pass
+
+
+def _init_worker(events, cancel) -> None:
+    prepare_worker_process()
     _WORKER["events"] = events
     _WORKER["cancel"] = cancel
     os.environ.setdefault("OMP_NUM_THREADS", "1")

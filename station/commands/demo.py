@@ -20,18 +20,6 @@ from station.errors import UsageError
 MARKER = "demo.json"
 
 
-def _init_simulation_worker() -> None:
-    """The phantom booth's simulation stands in for the devices' own hardware, so it runs as
-    nice as the pipeline's workers and shares the CPU with them, not with the station."""
-    from core.memory import keep_freed_memory
-    from station.pipeline import WORKER_NICENESS
-    keep_freed_memory()
-    try:
-        os.nice(WORKER_NICENESS)
-    except (AttributeError, OSError):
-        pass
-
-
 def register(sub) -> None:
     p = sub.add_parser(
         "demo", help="headless enrollment of a phantom subject at an emulated booth: capture, "
@@ -94,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from station.capture import CaptureController, CaptureTimeouts
     from station.headless import ScriptedOperator, TerminalProgress, enroll, process_session, \
         wait_all
-    from station.pipeline import PipelineRunner, stage_infos
+    from station.pipeline import PipelineRunner, prepare_worker_process, stage_infos
     from station.results import format_table, results_table, session_results
 
     if not 1 <= args.fingers <= 10:
@@ -117,9 +105,11 @@ def run(args: argparse.Namespace) -> int:
     progress = TerminalProgress(6 * len(positions), len(positions), len(infos),
                                 quiet=args.quiet)
     timings: dict[str, float] = {}
+    # the phantom booth's simulation stands in for the devices' own hardware: it shares the
+    # CPU with the pipeline's workers, not with the station
     sim_pool = ProcessPoolExecutor(1 if args.profile == "small" else 2,
                                    mp_context=mp.get_context("spawn"),
-                                   initializer=_init_simulation_worker)
+                                   initializer=prepare_worker_process)
     try:
         booth = PhantomBooth(args.seed, positions, args.profile, executor=sim_pool,
                              phone_spool=str((out / "phone-spool").resolve()))
