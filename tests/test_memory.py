@@ -1,6 +1,7 @@
 """core.memory: freed memory is reused for large arrays instead of page-faulting afresh."""
 from __future__ import annotations
 
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -32,7 +33,7 @@ def _kept_mb(keep: bool) -> int:
     return int(out.stdout.strip())
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt only")
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt only")
 def test_freed_large_arrays_stay_with_the_process_for_reuse():
     assert _kept_mb(False) < 8           # by default: given back at once
     assert _kept_mb(True) >= 40          # kept: the next array of that size reuses it
